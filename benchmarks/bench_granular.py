@@ -1,15 +1,20 @@
 #!/usr/bin/env python3
 """Granular solver throughput: particle-substeps per second and real-time factor.
 
-Each environment holds a collapsing pyramid pile (the paper's spawn, so particles move and collide)
-and a tool (a 6 x 6 x 2 cm plate) sweeping through it at 0.2 m/s, so every kernel (particle contacts,
-neighbour rebuilds, tool coupling) does real work. Reported per configuration:
+Two scenes, each with a tool (a 6 x 6 x 2 cm plate) sweeping through the pile at 0.2 m/s, so every
+kernel (particle contacts, neighbour rebuilds, tool coupling) does real work:
+  collapse: a collapsing pyramid pile (the paper's spawn: every particle moves and collides; the
+            worst case for neighbour lists)
+  settled:  a settled pile (what an episode starts from, settled once and copied to every
+            environment), the plate digging into its flank
+Reported per configuration:
   steps/s (250 Hz physics steps), particle-substeps/s (= steps/s x substeps x particles x envs; each
   substep runs `iterations` contact iterations), real-time factor (simulated s per wall s).
 
     python benchmarks/bench_granular.py                      # the CPU set: 1 env x {5k, 20k}
     python benchmarks/bench_granular.py --device cuda:0      # the GPU set: {1, 16} envs x 100k
     python benchmarks/bench_granular.py --envs 4 --particles 20000 --steps 100
+    python benchmarks/bench_granular.py --device cuda:0 --scene settled --lists adaptive always
 
 Writes benchmarks/results/granular_<device>.json (or --out).
 """
@@ -33,7 +38,7 @@ sys.path.insert(0, str(ROOT / "regolith_sim"))
 import warp as wp  # noqa: E402
 
 from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry  # noqa: E402
-from regolith_sim.pile import PileConfig, spawn_pyramid  # noqa: E402
+from regolith_sim.pile import PileConfig, settled_pile, spawn_pyramid  # noqa: E402
 
 DT = 1.0 / 250.0
 
@@ -51,32 +56,41 @@ def plate_tool(voxel=0.002) -> ToolGeometry:
 
 
 def make_solver(device: str, envs: int, particles: int, substeps: int, iterations: int, graph: bool,
-                margin: float = GranularConfig.neighbor_margin):
+                margin: float = GranularConfig.neighbor_margin, lists: str = "auto", scene: str = "collapse"):
     """The benchmark scene; returns (solver, poses(k) -> the tool poses of step k)."""
     config = GranularConfig(particles_per_env=particles, substeps=substeps, iterations=iterations,
-                            cuda_graph=graph, neighbor_rebuild="always" if "cuda" in device else "auto",
-                            neighbor_margin=margin)
+                            cuda_graph=graph, neighbor_rebuild=lists, neighbor_margin=margin)
     terrain = TerrainGrid(origin=np.array([-0.3, -0.6]), cell=0.005, heights=np.full((241, 281), -0.15, np.float32))
     solver = GranularSolver(config, envs, [terrain] * envs, device=device)
     solver.set_material(1500.0, 0.9, 0.1)
     solver.set_gravity(1.625)
-    rng = np.random.default_rng(0)
-    pos, vel = zip(*[spawn_pyramid(PileConfig(), particles, config.radius, terrain, rng) for _ in range(envs)])
-    solver.set_state(np.stack(pos), np.stack(vel))
+    if scene == "collapse":
+        rng = np.random.default_rng(0)
+        pos, vel = zip(*[spawn_pyramid(PileConfig(), particles, config.radius, terrain, rng) for _ in range(envs)])
+        pos, vel = np.stack(pos), np.stack(vel)
+        x0, z = 0.35, float(np.percentile(pos[0][:, 2], 90)) - 0.02
+    elif scene == "settled":
+        # settled with the solver's default lists for the device, so every configuration digs one pile
+        one, v_one, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=particles), terrain, DT, seed=0,
+                                     device=device)
+        pos, vel = np.stack([one] * envs), np.stack([v_one] * envs)
+        # from outside the pile's foot into its flank, 3 cm above the bed's 40th height percentile
+        x0, z = float(one[:, 0].min()) - 0.04, float(np.percentile(one[:, 2], 40)) + 0.03
+    else:
+        raise ValueError(f"unknown scene {scene!r}")
+    solver.set_state(pos, vel)
     solver.set_tools([plate_tool()] * envs)
-    top = float(np.percentile(pos[0][:, 2], 90))
 
     def poses(k):
-        x = 0.35 + 0.2 * DT * k
-        p = np.array([x, 0.0, top - 0.02])
+        p = np.array([x0 + 0.2 * DT * k, 0.0, z])
         return [(p, np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.2, 0.0, 0.0]), np.zeros(3), p)] * envs
 
     return solver, poses
 
 
 def run(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int, graph: bool,
-        margin: float) -> dict:
-    solver, poses = make_solver(device, envs, particles, substeps, iterations, graph, margin)
+        margin: float, lists: str, scene: str) -> dict:
+    solver, poses = make_solver(device, envs, particles, substeps, iterations, graph, margin, lists, scene)
     warmup = max(5, steps // 10)
     for k in range(warmup):
         solver.step(DT, poses(k))
@@ -87,19 +101,22 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
     steps_per_s = steps / wall
-    return {"device": device, "envs": envs, "particles_per_env": particles, "substeps": substeps,
-            "iterations": iterations, "neighbor_margin": margin, "cuda_graph": bool(graph and "cuda" in device),
-            "steps": steps,
+    listed = solver.neighbor_count.numpy().mean() + solver.extra_count.numpy().mean()
+    return {"device": device, "scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
+            "iterations": iterations, "lists": "adaptive" if solver.adaptive_lists else solver.config.neighbor_rebuild,
+            "neighbor_margin": margin, "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
+            "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
             "wall_s": wall, "steps_per_s": steps_per_s,
             "particle_substeps_per_s": steps_per_s * substeps * particles * envs,
             "real_time_factor": steps_per_s * DT, "neighbor_builds": solver.neighbor_builds}
 
 
 def profile(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int,
-            margin: float) -> dict:
+            margin: float, lists: str, scene: str) -> dict:
     """GPU time per kernel over `steps` steps, launched one by one (no graph) and timed by CUDA
     events (Warp's ScopedTimer): which kernels limit a step."""
-    solver, poses = make_solver(device, envs, particles, substeps, iterations, graph=False, margin=margin)
+    solver, poses = make_solver(device, envs, particles, substeps, iterations, graph=False, margin=margin,
+                                lists=lists, scene=scene)
     for k in range(5):
         solver.step(DT, poses(k))
     wp.synchronize_device(device)
@@ -116,8 +133,8 @@ def profile(device: str, envs: int, particles: int, steps: int, substeps: int, i
                for name, (t, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])]
     for k in kernels[:12]:
         print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  {k['launches_per_step']:5.1f}x  {k['name']}")
-    return {"envs": envs, "particles_per_env": particles, "substeps": substeps, "iterations": iterations,
-            "neighbor_margin": margin, "steps": steps, "gpu_ms_per_step": gpu_ms / steps, "kernels": kernels}
+    return {"scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
+            "iterations": iterations, "lists": lists, "neighbor_margin": margin, "steps": steps, "gpu_ms_per_step": gpu_ms / steps, "kernels": kernels}
 
 
 def main() -> None:
@@ -130,6 +147,9 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, nargs="*", default=[GranularConfig.iterations])
     parser.add_argument("--neighbor-margin", type=float, nargs="*", default=[GranularConfig.neighbor_margin],
                         help="neighbour-list skin in radii (the solver's default unless given)")
+    parser.add_argument("--lists", nargs="*", default=["auto"], choices=["auto", "always", "adaptive"],
+                        help="neighbour lists (GranularConfig.neighbor_rebuild; auto: adaptive on CUDA)")
+    parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")
     parser.add_argument("--profile", action="store_true", help="CUDA: GPU time per kernel as well")
     parser.add_argument("--out", type=Path)
@@ -140,18 +160,21 @@ def main() -> None:
     particles = args.particles or ([100_000] if cuda else [5_000, 20_000])
     steps = args.steps or (300 if cuda else 25)
     results = []
-    for e, n, it, margin in itertools.product(envs, particles, args.iterations, args.neighbor_margin):
-        r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin)
+    for scene, e, n, it, lists, margin in itertools.product(args.scene, envs, particles, args.iterations, args.lists,
+                                                           args.neighbor_margin):
+        r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin, lists, scene)
         results.append(r)
-        print(f"{args.device} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, skin {margin:g} r: "
-              f"{r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
-              f"real-time factor {r['real_time_factor']:.3f}", flush=True)
+        skin = f"skin {margin:g} r" if r["lists"] != "adaptive" else "adaptive skins"
+        print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
+              f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
+              f"real-time factor {r['real_time_factor']:.3f}  ({r['listed_per_particle']:.1f} listed per particle, "
+              f"{r['lost_neighbors']} lost)", flush=True)
     profiles = []
     if args.profile and cuda:
         for e in envs:
             print(f"{args.device} {e} env x {particles[-1]} particles, GPU time per kernel:")
             profiles.append(profile(args.device, e, particles[-1], 20, args.substeps, args.iterations[0],
-                                    args.neighbor_margin[0]))
+                                    args.neighbor_margin[0], args.lists[0], args.scene[0]))
     name = wp.get_device(args.device).name
     out = args.out or ROOT / "benchmarks" / "results" / f"granular_{'cuda' if cuda else 'cpu'}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -177,10 +177,15 @@ def fill_cup(inner_lo, inner_hi, n, radius, origin):
     return points + origin
 
 
-def test_held_scoop_feels_the_weight_of_its_contents():
+# both kinds of neighbour lists: the CPU's default (a fixed skin) and CUDA's (adaptive skins)
+LISTS = ["auto", "adaptive"]
+
+
+@pytest.mark.parametrize("lists", LISTS)
+def test_held_scoop_feels_the_weight_of_its_contents(lists):
     geometry, (lo_i, hi_i) = cup_geometry()
     n = 400
-    solver = solver_with(n, tools=[geometry])
+    solver = solver_with(n, tools=[geometry], neighbor_rebuild=lists)
     center = np.array([0.5, 0.0, 0.1])
     solver.set_state(fill_cup(lo_i, hi_i, n, solver.config.radius, center))
     pose = static_pose(center)
@@ -226,8 +231,9 @@ def test_scoop_resistance_grows_with_depth(pile_cache):
     assert 0 < shallow < middle < deep, (shallow, middle, deep)
 
 
+@pytest.mark.parametrize("lists", LISTS)
 @pytest.mark.parametrize("speed", [0.3, 1.0])
-def test_no_particle_passes_through_tool_walls_or_terrain(speed):
+def test_no_particle_passes_through_tool_walls_or_terrain(speed, lists):
     """Sweep a thin-walled cup through a particle layer: no particle centre ever enters the wall
     material or the ground."""
     geometry, _ = cup_geometry(inner=0.03, wall=0.003, depth=0.03)
@@ -237,7 +243,7 @@ def test_no_particle_passes_through_tool_walls_or_terrain(speed):
     points = np.array([(0.5 + x, y, -0.15 + radius + k * 2.1 * radius)
                        for k in range(3) for x in grid for y in grid[:12]])[:n]
     terrain = flat_terrain()
-    solver = solver_with(n, terrain, tools=[geometry])
+    solver = solver_with(n, terrain, tools=[geometry], neighbor_rebuild=lists)
     solver.set_state(points)
     x_tool = 0.5 - 0.2
     tool_z = -0.15 + 0.03
@@ -283,12 +289,14 @@ def gas(n, radius, rng):
     return points - points.mean(axis=0) + np.array([0.5, 0.0, 0.3]) + rng.uniform(-0.1, 0.1, (n, 3)) * radius
 
 
-def test_free_particles_conserve_momentum():
+@pytest.mark.parametrize("lists", LISTS)
+def test_free_particles_conserve_momentum(lists):
     """Without gravity and away from walls, particle-particle contacts exchange equal and opposite
-    impulses: total momentum is constant (float32 round-off only)."""
+    impulses: total momentum is constant (float32 round-off only). With adaptive lists this needs
+    every list to be symmetric (a pair in one particle's list only would push one way)."""
     rng = np.random.default_rng(4)
     n = 512
-    solver = solver_with(n, flat_terrain(z=-5.0))
+    solver = solver_with(n, flat_terrain(z=-5.0), neighbor_rebuild=lists)
     solver.set_gravity(0.0)
     positions = gas(n, solver.config.radius, rng)
     velocities = rng.normal(0.0, 0.2, (n, 3))
@@ -305,12 +313,13 @@ def test_free_particles_conserve_momentum():
     np.testing.assert_allclose(p1, p0, atol=1e-5 * m * n)
 
 
-def test_momentum_changes_by_the_weight_impulse():
+@pytest.mark.parametrize("lists", LISTS)
+def test_momentum_changes_by_the_weight_impulse(lists):
     """With gravity: the momentum changes by exactly the weight's impulse while no wall is touched
     (particle-particle contacts cancel pairwise)."""
     rng = np.random.default_rng(5)
     n = 512
-    solver = solver_with(n, flat_terrain(z=-5.0))
+    solver = solver_with(n, flat_terrain(z=-5.0), neighbor_rebuild=lists)
     positions = gas(n, solver.config.radius, rng)
     # a common drift keeps every particle too fast to sleep (sleeping is not momentum-conserving)
     solver.set_state(positions, rng.normal(0.0, 0.1, (n, 3)) + np.array([0.5, 0.0, 0.0]))
@@ -323,10 +332,11 @@ def test_momentum_changes_by_the_weight_impulse():
     np.testing.assert_allclose(p1 - p0, [0.0, 0.0, -n * m * G_MOON * steps * DT], atol=1e-4 * n * m)
 
 
-def test_same_inputs_same_trajectory_on_cpu():
+@pytest.mark.parametrize("lists", LISTS)
+def test_same_inputs_same_trajectory_on_cpu(lists):
     def run():
         rng = np.random.default_rng(6)
-        solver = solver_with(500)
+        solver = solver_with(500, neighbor_rebuild=lists)
         solver.set_state(np.array([0.5, 0.0, -0.1]) + rng.uniform(-0.03, 0.03, (500, 3)), rng.normal(0, 0.2, (500, 3)))
         for _ in range(40):
             solver.step(DT)
@@ -353,14 +363,16 @@ def test_hash_grid_size_changes_nothing_but_speed():
     np.testing.assert_array_equal(run(128), run(64))
 
 
-def test_environments_do_not_interact():
+@pytest.mark.parametrize("lists", LISTS)
+def test_environments_do_not_interact(lists):
     """Two environments with overlapping particles: each evolves as if alone."""
     rng = np.random.default_rng(7)
     n = 300
     positions = np.array([0.5, 0.0, -0.1]) + rng.uniform(-0.02, 0.02, (n, 3))
-    alone = solver_with(n)
+    alone = solver_with(n, neighbor_rebuild=lists)
     alone.set_state(positions)
-    both = GranularSolver(GranularConfig(particles_per_env=n), 2, [flat_terrain(), flat_terrain()])
+    both = GranularSolver(GranularConfig(particles_per_env=n, neighbor_rebuild=lists), 2,
+                          [flat_terrain(), flat_terrain()])
     both.set_material(1500.0, 0.9, 0.1)
     both.set_gravity(G_MOON)
     both.set_state(np.stack([positions, positions + rng.uniform(-0.005, 0.005, (n, 3))]))
@@ -368,6 +380,55 @@ def test_environments_do_not_interact():
         alone.step(DT)
         both.step(DT)
     np.testing.assert_allclose(both.positions()[0], alone.positions()[0], atol=1e-6)
+
+
+def test_adaptive_lists_hold_every_pair_their_skins_need():
+    """Adaptive lists against a brute-force pair search: particle i lists j exactly when
+    |xi - xj| < interaction + floor + factor dt (|vi - vj| + the tool's surface speed for each of
+    them near the tool), once, and then j lists i. Resting, slow, fast and tool-side particles mix,
+    so the faster partner often has to enter pairs into the slower one's list."""
+    rng = np.random.default_rng(11)
+    n = 1500
+    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
+    solver = solver_with(n, flat_terrain(z=-5.0), tools=[geometry], neighbor_rebuild="adaptive")
+    cfg, r = solver.config, solver.config.radius
+    positions = gas(n, r, rng)
+    velocities = np.zeros((n, 3))
+    moving = rng.random(n) < 0.5
+    velocities[moving] = rng.normal(0.0, 0.4, (moving.sum(), 3)) * rng.random((moving.sum(), 1)) ** 2
+    tool_at = positions.mean(axis=0) + np.array([0.13, 0.0, 0.0])  # its reach covers part of the gas
+    tool_velocity = np.array([0.0, 0.6, 0.0])
+    solver.set_state(positions, velocities)
+    solver.set_gravity(0.0)
+    # the lists of a step are built from the state at its start: the state just set
+    solver.step(DT, [(tool_at, np.array([0.0, 0.0, 0.0, 1.0]), tool_velocity, np.zeros(3), tool_at)])
+    x, v = positions.astype(np.float32).astype(np.float64), velocities.astype(np.float32).astype(np.float64)
+    base = 2.0 * r + cfg.cohesion_range * r + cfg.adaptive_skin_floor * r
+    speed_dt = cfg.adaptive_speed_factor * DT
+    half = 0.5 * geometry.voxel * (np.array(geometry.values.shape) - 1)
+    center, bound = tool_at + geometry.origin + half, np.linalg.norm(half)
+    tool_speed = np.linalg.norm(tool_velocity)
+    near = np.linalg.norm(x - center, axis=1) < bound + 4.0 * base + speed_dt * tool_speed
+    assert 20 < near.sum() < n - 20
+    t = np.where(near, tool_speed, 0.0)
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    limit = base + speed_dt * (np.linalg.norm(v[:, None] - v[None], axis=2) + t[:, None] + t[None])
+    np.fill_diagonal(d, np.inf)
+    margin = 1e-5 * limit  # float32 against float64 at the boundary
+    must, must_not = d < limit - margin, d > limit + margin
+
+    lists = solver.neighbors.numpy().reshape(-1, n)
+    own, extra = solver.neighbor_count.numpy(), solver.extra_count.numpy()
+    assert solver.lost_neighbors() == 0 and extra.max() <= solver.extra_slots
+    listed = np.zeros((n, n), dtype=int)
+    for i in range(n):
+        entries = np.concatenate([lists[:own[i], i], lists[cfg.max_neighbors:cfg.max_neighbors + extra[i], i]])
+        np.add.at(listed[i], entries, 1)
+    assert listed.max() == 1  # no pair twice
+    assert np.all(listed[must] == 1), "a pair within its skin is missing"
+    assert not np.any(listed[must_not]), "a pair beyond its skin is listed"
+    assert np.array_equal(listed, listed.T)
+    assert extra.sum() > 50  # the case of interest happened
 
 
 def test_bad_material_is_rejected():

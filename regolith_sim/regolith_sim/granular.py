@@ -5,8 +5,11 @@ section; substepping after Macklin et al. 2019, "Small Steps in Physics Simulati
 
 Each physics step is split into `substeps`. Per substep of length h:
   1. predict:      v += g h;  x_prev = x;  x += v h   (displacement clamped to keep contacts resolvable)
-  2. neighbours:   one hash grid over all environments, grouped by environment so that environments
-                   never interact although they overlap in space (one launch for all environments)
+  2. neighbours:   (once per physics step, before its substeps) lists of the pairs within the
+                   interaction distance plus a skin for the step's motion, fixed or per pair
+                   (GranularConfig.neighbor_rebuild), from one hash grid over all environments, grouped
+                   by environment so that environments never interact although they overlap in space
+                   (one launch for all environments)
   3. `iterations` x
        particle-particle contacts, Jacobi: each particle gathers the corrections of all its
          contacts (non-penetration, static/kinetic friction at position level, cohesion), scaled
@@ -78,15 +81,27 @@ class GranularConfig:
     # its bottom layer), so it is off (0) for simulation and used only to form piles (pile.py);
     # with 0, pair corrections are exactly equal and opposite.
     shock_propagation: float = 0.0
-    # Neighbour (Verlet) lists with a skin of neighbor_margin * radius over the contact distance.
-    # "auto" rebuilds them once some particle may move more than half the skin since the last build by
-    # the end of the coming step (its displacement so far plus the fastest particle's speed, doubled,
-    # times dt: no pair can then close the skin unseen unless a contact more than doubles a particle's
-    # speed within one step). It reads two numbers back per step, so on CUDA it acts as "always"
-    # (rebuild every physics step, which keeps the step capturable in a CUDA graph).
+    # Neighbour (Verlet) lists. A pair is listed when its distance is below the interaction distance
+    # (contact plus cohesion range) plus a skin for the motion until the next build.
+    # - "always": a fixed skin of neighbor_margin * radius, lists rebuilt every physics step.
+    # - "adaptive": rebuilt every step, and each pair gets the skin its own motion needs:
+    #   adaptive_skin_floor * radius plus adaptive_speed_factor x dt x (its relative speed, plus the
+    #   surface speed of a tool near either particle). Resting particles, most of a pile, list only
+    #   their touching neighbours (2-3x fewer than with a fixed skin of one radius), while fast pairs
+    #   get wider skins than a fixed one would give them. The particle moving fastest (by own plus tool
+    #   speed) finds each pair in its hash grid query; where the slower one's narrower query cannot
+    #   see it, it enters the pair into the slower one's list too, so every list stays symmetric.
+    # - "auto": "adaptive" on CUDA; on the CPU the fixed skin, rebuilt only once some particle may
+    #   move more than half the skin since the last build by the end of the coming step (its
+    #   displacement so far plus the fastest particle's speed, doubled, times dt: no pair can then
+    #   close the skin unseen unless a contact more than doubles a particle's speed within one step).
+    #   That test reads two numbers back per step, which a CUDA graph cannot; a pile at rest skips
+    #   most builds with it on the CPU.
     neighbor_margin: float = 1.0
-    max_neighbors: int = 48
-    neighbor_rebuild: str = "auto"  # "auto" | "always"
+    adaptive_skin_floor: float = 0.25
+    adaptive_speed_factor: float = 1.5
+    max_neighbors: int = 48  # per particle and build; more are dropped and counted (lost_neighbors)
+    neighbor_rebuild: str = "auto"  # "auto" | "always" | "adaptive"
     cuda_graph: bool = True  # capture each physics step in a CUDA graph on CUDA devices
 
 
@@ -122,27 +137,79 @@ def _friction_correction(rel: wp.vec3, normal: wp.vec3, penetration: float, mu_s
 
 
 @wp.kernel
-def _build_neighbors(grid: wp.uint64, x: wp.array(dtype=wp.vec3), groups: wp.array(dtype=wp.int32),
-                     list_radius: float, max_neighbors: int, neighbors: wp.array(dtype=wp.int32),
-                     neighbor_count: wp.array(dtype=wp.int32)):
-    """Neighbour lists within list_radius, once per physics step (Small Steps: detect once, solve
-    every substep); the margin over the contact distance covers the motion within the step.
-    Slot k of particle i is neighbors[k * n + i]: the threads of a warp, consecutive particles, read
-    one slot as one coalesced transaction."""
+def _approach_speeds(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), n_per_env: int,
+                     tool_active: wp.array(dtype=wp.int32), tool_sphere: wp.array(dtype=wp.vec4),
+                     tool_speed: wp.array(dtype=float), near_tool: float, base: float, speed_dt: float,
+                     tool_part: wp.array(dtype=float), approach: wp.array(dtype=float),
+                     query_radius: wp.array(dtype=float)):
+    """Adaptive lists: how fast particle i may close on others this step (its speed, plus the tool's
+    surface speed if it is within near_tool of the tool's bounding sphere), and the radius its hash
+    grid query needs to find every pair whose partner is no faster by that measure."""
+    i = wp.tid()
+    e = i // n_per_env
+    t = float(0.0)
+    if tool_active[e] != 0:
+        sphere = tool_sphere[e]
+        reach = sphere[3] + near_tool + speed_dt * tool_speed[e]
+        if wp.length(x[i] - wp.vec3(sphere[0], sphere[1], sphere[2])) < reach:
+            t = tool_speed[e]
+    a = wp.length(v[i]) + t
+    tool_part[i] = t
+    approach[i] = a
+    query_radius[i] = base + 2.0 * speed_dt * a
+
+
+@wp.kernel
+def _build_neighbors(grid: wp.uint64, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                     groups: wp.array(dtype=wp.int32), base: float, speed_dt: float,
+                     tool_part: wp.array(dtype=float), approach: wp.array(dtype=float),
+                     query_radius: wp.array(dtype=float), max_neighbors: int, extra_slots: int,
+                     neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
+                     extra_count: wp.array(dtype=wp.int32), lost: wp.array(dtype=wp.int32)):
+    """Neighbour lists, once per physics step (Small Steps: detect once, solve every substep).
+
+    Fixed skin (speed_dt == 0): pairs closer than base. Adaptive: pairs closer than
+    base + speed_dt * (|vi - vj| + tool parts), found by the faster particle's query (query_radius);
+    where the slower one's query misses the pair, the faster one writes itself into the slower one's
+    extra slots. Both threads of a pair evaluate the same expressions on the same stored values, so
+    they agree on every decision. Slot k of particle i is neighbors[k * n + i]: the threads of a
+    warp, consecutive particles, read one slot as one coalesced transaction; extra slot k is slot
+    max_neighbors + k."""
     tid = wp.tid()
     i = wp.hash_grid_point_id(grid, tid)
     n = neighbor_count.shape[0]
     xi = x[i]
+    adaptive = speed_dt > 0.0
+    qi = base
+    if adaptive:
+        qi = query_radius[i]
     count = int(0)
-    query = wp.hash_grid_query(grid, xi, list_radius, groups[i])
+    query = wp.hash_grid_query(grid, xi, qi, groups[i])
     j = int(0)
-    r2 = list_radius * list_radius
+    qi2 = qi * qi
     while wp.hash_grid_query_next(query, j):
         if j == i:
             continue
-        if wp.length_sq(xi - x[j]) < r2 and count < max_neighbors:
+        d2 = wp.length_sq(xi - x[j])
+        if d2 >= qi2:
+            continue
+        if adaptive:
+            limit = base + speed_dt * (wp.length(v[i] - v[j]) + (tool_part[i] + tool_part[j]))
+            if d2 >= limit * limit:
+                continue
+            if approach[j] < approach[i]:
+                qj = query_radius[j]
+                if d2 >= qj * qj:  # j's own query cannot see i: i enters the pair into j's list
+                    k = wp.atomic_add(extra_count, j, 1)
+                    if k < extra_slots:
+                        neighbors[(max_neighbors + k) * n + j] = i
+                    else:
+                        wp.atomic_add(lost, 0, 1)
+        if count < max_neighbors:
             neighbors[count * n + i] = j
             count += 1
+        else:
+            wp.atomic_add(lost, 0, 1)
     neighbor_count[i] = count
 
 
@@ -156,6 +223,7 @@ def _max_displacement(x: wp.array(dtype=wp.vec3), x_listed: wp.array(dtype=wp.ve
 
 @wp.kernel
 def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
+                       extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
                        x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
                        inv_mass: wp.array(dtype=float), counts_prev: wp.array(dtype=wp.int32),
                        friction: wp.array(dtype=float), cohesion: wp.array(dtype=float),
@@ -175,8 +243,12 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
     contact_dist = 2.0 * radius
     correction = wp.vec3()
     n_contacts = int(0)
-    for k in range(neighbor_count[i]):
-        j = neighbors[k * n + i]
+    own = neighbor_count[i]
+    for k in range(own + wp.min(extra_count[i], extra_slots)):
+        slot = k
+        if k >= own:
+            slot = max_neighbors + k - own
+        j = neighbors[slot * n + i]
         d = xi - x[j]
         dist = wp.length(d)
         if dist >= contact_dist + cohesion_gap or dist < 1.0e-9:
@@ -460,8 +532,19 @@ class GranularSolver:
         self.inv_mass = wp.zeros(n, dtype=float, device=dev)
         self.counts = wp.zeros(n, dtype=wp.int32, device=dev)
         self.counts_prev = wp.zeros(n, dtype=wp.int32, device=dev)
-        self.neighbors = wp.zeros(n * config.max_neighbors, dtype=wp.int32, device=dev)
+        if config.neighbor_rebuild not in ("auto", "always", "adaptive"):
+            raise ValueError(f"neighbor_rebuild must be 'auto', 'always' or 'adaptive', got {config.neighbor_rebuild!r}")
+        self.adaptive_lists = config.neighbor_rebuild == "adaptive" or (
+            config.neighbor_rebuild == "auto" and self.device.is_cuda)
+        # adaptive lists: slots for the pairs that faster partners enter (a few per particle at most)
+        self.extra_slots = 16 if self.adaptive_lists else 0
+        self.neighbors = wp.zeros(n * (config.max_neighbors + self.extra_slots), dtype=wp.int32, device=dev)
         self.neighbor_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.extra_count = wp.zeros(n, dtype=wp.int32, device=dev)
+        self._lost_neighbors = wp.zeros(1, dtype=wp.int32, device=dev)
+        self.tool_part = wp.zeros(n, dtype=float, device=dev)
+        self.approach = wp.zeros(n, dtype=float, device=dev)
+        self.query_radius = wp.zeros(n, dtype=float, device=dev)
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
@@ -472,8 +555,6 @@ class GranularSolver:
         self._displacement = wp.zeros(2, dtype=float, device=dev)
         self._lists_valid = False
         self.neighbor_builds = 0
-        if config.neighbor_rebuild not in ("auto", "always"):
-            raise ValueError(f"neighbor_rebuild must be 'auto' or 'always', got {config.neighbor_rebuild!r}")
         self.groups = wp.array(np.repeat(np.arange(num_envs, dtype=np.int32), self.n_per_env), device=dev)
         dim = config.hash_grid_dim or (128 if self.device.is_cuda else 64)
         self.grid = wp.HashGrid(dim, dim, dim, device=dev)
@@ -498,6 +579,11 @@ class GranularSolver:
         # tools: a 2^3 placeholder grid until set_tools(); inactive tools do not collide
         self.tools: list[ToolGeometry | None] = [None] * num_envs
         self.tool_active = wp.zeros(num_envs, dtype=wp.int32, device=dev)
+        # bounding sphere of each tool's grid (tool frame centre, radius), and in the world with the
+        # tool's fastest surface speed, at the start of the step (adaptive neighbour lists)
+        self._tool_bounds = np.zeros((num_envs, 4))
+        self.tool_sphere = wp.zeros(num_envs, dtype=wp.vec4, device=dev)
+        self.tool_speed = wp.zeros(num_envs, dtype=float, device=dev)
         self.s_dims = (2, 2, 2)
         self.sdf = wp.full(num_envs * 8, FAR, dtype=float, device=dev)
         self.s_origin = wp.zeros(num_envs, dtype=wp.vec3, device=dev)
@@ -580,10 +666,13 @@ class GranularSolver:
         origin = np.zeros((self.num_envs, 3), dtype=np.float32)
         voxel = np.ones(self.num_envs, dtype=np.float32)
         active = np.zeros(self.num_envs, dtype=np.int32)
+        self._tool_bounds[:] = 0.0
         for e, tool in enumerate(tools):
             if tool is None:
                 continue
             sx, sy, sz = tool.values.shape
+            half = 0.5 * tool.voxel * (np.array(tool.values.shape) - 1)
+            self._tool_bounds[e] = [*(np.asarray(tool.origin) + half), np.linalg.norm(half)]
             # padding beyond the tool's own grid keeps FAR: no contact outside its bounds
             values[e, :sx, :sy, :sz] = tool.values
             origin[e] = tool.origin
@@ -651,6 +740,9 @@ class GranularSolver:
             self.tool_lin_vel.assign(poses[2])
             self.tool_ang_vel.assign(poses[3])
             self.tool_com.assign(poses[4].reshape(-1, 3))
+            sphere, speed = self._tool_reach(tool_poses)
+            self.tool_sphere.assign(sphere)
+            self.tool_speed.assign(speed)
         if not self._counts_valid:
             self._count_contacts(dt)
         if self._use_graph(dt):
@@ -664,6 +756,25 @@ class GranularSolver:
         wrench = self._tool_wrench.numpy().astype(np.float64) / dt
         return wrench[:self.num_envs], wrench[self.num_envs:]
 
+    def lost_neighbors(self) -> int:
+        """Pairs dropped from full neighbour lists since the solver was made (should stay 0)."""
+        return int(self._lost_neighbors.numpy()[0])
+
+    def _tool_reach(self, tool_poses) -> tuple[np.ndarray, np.ndarray]:
+        """Per environment: the tool's bounding sphere in the world (x, y, z, radius) and the fastest
+        speed of a point in it, at the start of the step."""
+        sphere = np.zeros((self.num_envs, 4), dtype=np.float32)
+        speed = np.zeros(self.num_envs, dtype=np.float32)
+        for e, pose in enumerate(tool_poses):
+            if pose is None or self.tools[e] is None:
+                continue
+            position, quat, lin_vel, ang_vel = (np.asarray(a, dtype=np.float64) for a in pose[:4])
+            offset = _quat_rotate(quat, self._tool_bounds[e, :3])
+            radius = self._tool_bounds[e, 3]
+            sphere[e] = [*(position + offset), radius]
+            speed[e] = np.linalg.norm(lin_vel) + np.linalg.norm(ang_vel) * (np.linalg.norm(offset) + radius)
+        return sphere, speed
+
     def _use_graph(self, dt: float) -> bool:
         """CUDA graph capture of a whole physics step: one launch instead of ~60 (small environments
         are launch-bound). On CUDA the neighbour lists rebuild every step, so nothing inside needs
@@ -674,7 +785,8 @@ class GranularSolver:
         """_particle_contacts' arguments: it reads the contact counts of the previous iteration from
         counts_prev and writes this iteration's to counts."""
         cfg = self.config
-        return [self.neighbors, self.neighbor_count, self.x, self.x_prev, self.inv_mass,
+        return [self.neighbors, self.neighbor_count, self.extra_count, cfg.max_neighbors, self.extra_slots,
+                self.x, self.x_prev, self.inv_mass,
                 counts_prev, self.friction, self.cohesion, self.gravity, h, self.n_per_env, cfg.radius,
                 cfg.cohesion_range * cfg.radius, cfg.kinetic_friction_ratio, cfg.relaxation,
                 cfg.shock_propagation, self.delta, counts]
@@ -743,22 +855,41 @@ class GranularSolver:
         cfg = self.config
         skin = cfg.neighbor_margin * cfg.radius
         n = self.num_envs * self.n_per_env
-        if cfg.neighbor_rebuild == "auto" and self._lists_valid and not self.device.is_cuda:
+        if self.adaptive_lists:
+            self._build_neighbor_lists(interaction_dist + cfg.adaptive_skin_floor * cfg.radius,
+                                       cfg.adaptive_speed_factor * dt)
+            self.neighbor_builds += 1
+            return
+        if cfg.neighbor_rebuild == "auto" and self._lists_valid:
             self._displacement.zero_()
             wp.launch(_max_displacement, n, [self.x, self.x_listed, self.v, self._displacement],
                       device=self.device)
             moved, fastest = self._displacement.numpy()
             if moved + 2.0 * fastest * dt < 0.5 * skin:
                 return
-        list_radius = interaction_dist + skin
-        # one environment needs no groups: a grouped query binary-searches its group in each of the
-        # 27 cells it visits (1.13x on a 3000-particle step here, the same neighbours in the same order)
-        self.grid.build(self.x, list_radius, groups=self.groups if self.num_envs > 1 else None)
-        wp.launch(_build_neighbors, n, [self.grid.id, self.x, self.groups, list_radius, cfg.max_neighbors,
-                                        self.neighbors, self.neighbor_count], device=self.device)
+        self._build_neighbor_lists(interaction_dist + skin, 0.0)
         wp.copy(self.x_listed, self.x)
         self._lists_valid = True
         self.neighbor_builds += 1
+
+    def _build_neighbor_lists(self, base: float, speed_dt: float) -> None:
+        """base: the list radius of a fixed skin, or of a resting pair; speed_dt > 0: adaptive lists
+        (per-pair skins growing with speed_dt x approach speed)."""
+        cfg = self.config
+        n = self.num_envs * self.n_per_env
+        if speed_dt > 0.0:
+            near_tool = 4.0 * base  # a few diameters beyond the tool's bounding sphere (plus its motion)
+            wp.launch(_approach_speeds, n, [self.x, self.v, self.n_per_env, self.tool_active, self.tool_sphere,
+                                            self.tool_speed, near_tool, base, speed_dt, self.tool_part,
+                                            self.approach, self.query_radius], device=self.device)
+            self.extra_count.zero_()
+        # one environment needs no groups: a grouped query binary-searches its group in each of the
+        # 27 cells it visits (1.13x on a 3000-particle step here, the same neighbours in the same order)
+        self.grid.build(self.x, base, groups=self.groups if self.num_envs > 1 else None)
+        wp.launch(_build_neighbors, n, [self.grid.id, self.x, self.v, self.groups, base, speed_dt, self.tool_part,
+                                        self.approach, self.query_radius, cfg.max_neighbors, self.extra_slots,
+                                        self.neighbors, self.neighbor_count, self.extra_count,
+                                        self._lost_neighbors], device=self.device)
 
     def _substep_poses(self, dt: float, tool_poses):
         """Tool pose at the end of each substep, advanced with the tool's velocity (host side)."""
@@ -788,6 +919,12 @@ def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     xyz = np.where(small, 0.5 * r, r / safe * np.sin(safe / 2))
     q = np.concatenate([xyz, np.where(small, 1.0, np.cos(safe / 2))], axis=-1)
     return np.where(small, q / np.sqrt(1 + 0.25 * angle ** 2), q)
+
+
+def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v (3,) rotated by the xyzw quaternion q."""
+    u, w = np.asarray(q[:3], dtype=np.float64), float(q[3])
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
