@@ -101,12 +101,20 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
     steps_per_s = steps / wall
+    device_steps_per_s = None
+    if solver._graph is not None:
+        # the captured step replayed alone: the device's rate, without the host's work between steps
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            wp.capture_launch(solver._graph)
+        wp.synchronize_device(device)
+        device_steps_per_s = steps / (time.perf_counter() - t0)
     listed = solver.neighbor_count.numpy().mean() + solver.extra_count.numpy().mean()
     return {"device": device, "scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": "adaptive" if solver.adaptive_lists else solver.config.neighbor_rebuild,
             "neighbor_margin": margin, "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
             "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
-            "wall_s": wall, "steps_per_s": steps_per_s,
+            "wall_s": wall, "steps_per_s": steps_per_s, "device_steps_per_s": device_steps_per_s,
             "particle_substeps_per_s": steps_per_s * substeps * particles * envs,
             "real_time_factor": steps_per_s * DT, "neighbor_builds": solver.neighbor_builds}
 
@@ -168,7 +176,8 @@ def main() -> None:
         print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
               f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
               f"real-time factor {r['real_time_factor']:.3f}  ({r['listed_per_particle']:.1f} listed per particle, "
-              f"{r['lost_neighbors']} lost)", flush=True)
+              f"{r['lost_neighbors']} lost"
+              + (f"; device alone {r['device_steps_per_s']:.1f} steps/s)" if r["device_steps_per_s"] else ")"), flush=True)
     profiles = []
     if args.profile and cuda:
         for e in envs:

@@ -384,8 +384,8 @@ def test_environments_do_not_interact(lists):
 
 def test_adaptive_lists_hold_every_pair_their_skins_need():
     """Adaptive lists against a brute-force pair search: particle i lists j exactly when
-    |xi - xj| < interaction + floor + factor dt (|vi - vj| + the tool's surface speed for each of
-    them near the tool), once, and then j lists i. Resting, slow, fast and tool-side particles mix,
+    |xi - xj| < interaction + floor + factor dt (the pair's closing speed + the tool's surface speed
+    for each of them near the tool), once, and then j lists i. Resting, slow, fast and tool-side particles mix,
     so the faster partner often has to enter pairs into the slower one's list."""
     rng = np.random.default_rng(11)
     n = 1500
@@ -411,9 +411,11 @@ def test_adaptive_lists_hold_every_pair_their_skins_need():
     near = np.linalg.norm(x - center, axis=1) < bound + 4.0 * base + speed_dt * tool_speed
     assert 20 < near.sum() < n - 20
     t = np.where(near, tool_speed, 0.0)
-    d = np.linalg.norm(x[:, None] - x[None], axis=2)
-    limit = base + speed_dt * (np.linalg.norm(v[:, None] - v[None], axis=2) + t[:, None] + t[None])
+    offset = x[:, None] - x[None]
+    d = np.linalg.norm(offset, axis=2)
     np.fill_diagonal(d, np.inf)
+    closing = np.maximum(-np.einsum("ijk,ijk->ij", v[:, None] - v[None], offset) / d, 0.0)
+    limit = base + speed_dt * (closing + t[:, None] + t[None])
     margin = 1e-5 * limit  # float32 against float64 at the boundary
     must, must_not = d < limit - margin, d > limit + margin
 

@@ -85,8 +85,10 @@ class GranularConfig:
     # (contact plus cohesion range) plus a skin for the motion until the next build.
     # - "always": a fixed skin of neighbor_margin * radius, lists rebuilt every physics step.
     # - "adaptive": rebuilt every step, and each pair gets the skin its own motion needs:
-    #   adaptive_skin_floor * radius plus adaptive_speed_factor x dt x (its relative speed, plus the
-    #   surface speed of a tool near either particle). Resting particles, most of a pile, list only
+    #   adaptive_skin_floor * radius plus adaptive_speed_factor x dt x (the speed at which it closes,
+    #   the radial part of its relative velocity, plus the surface speed of a tool near either
+    #   particle; the factor allows for contacts changing velocities within the step; the floor,
+    #   for resting particles that a push sets moving). Resting particles, most of a pile, list only
     #   their touching neighbours (2-3x fewer than with a fixed skin of one radius), while fast pairs
     #   get wider skins than a fixed one would give them. The particle moving fastest (by own plus tool
     #   speed) finds each pair in its hash grid query; where the slower one's narrower query cannot
@@ -169,7 +171,7 @@ def _build_neighbors(grid: wp.uint64, x: wp.array(dtype=wp.vec3), v: wp.array(dt
     """Neighbour lists, once per physics step (Small Steps: detect once, solve every substep).
 
     Fixed skin (speed_dt == 0): pairs closer than base. Adaptive: pairs closer than
-    base + speed_dt * (|vi - vj| + tool parts), found by the faster particle's query (query_radius);
+    base + speed_dt * (closing speed + tool parts), found by the faster particle's query (query_radius);
     where the slower one's query misses the pair, the faster one writes itself into the slower one's
     extra slots. Both threads of a pair evaluate the same expressions on the same stored values, so
     they agree on every decision. Slot k of particle i is neighbors[k * n + i]: the threads of a
@@ -194,7 +196,13 @@ def _build_neighbors(grid: wp.uint64, x: wp.array(dtype=wp.vec3), v: wp.array(dt
         if d2 >= qi2:
             continue
         if adaptive:
-            limit = base + speed_dt * (wp.length(v[i] - v[j]) + (tool_part[i] + tool_part[j]))
+            # how fast the pair closes: moving apart or side by side it does not (a distance shrinks
+            # at most by its radial component of the relative velocity, for constant velocities)
+            rel = v[i] - v[j]
+            closing = wp.length(rel)
+            if d2 > 1.0e-18:
+                closing = wp.max(-wp.dot(rel, xi - x[j]) / wp.sqrt(d2), 0.0)
+            limit = base + speed_dt * (closing + (tool_part[i] + tool_part[j]))
             if d2 >= limit * limit:
                 continue
             if approach[j] < approach[i]:
@@ -579,22 +587,13 @@ class GranularSolver:
         # tools: a 2^3 placeholder grid until set_tools(); inactive tools do not collide
         self.tools: list[ToolGeometry | None] = [None] * num_envs
         self.tool_active = wp.zeros(num_envs, dtype=wp.int32, device=dev)
-        # bounding sphere of each tool's grid (tool frame centre, radius), and in the world with the
-        # tool's fastest surface speed, at the start of the step (adaptive neighbour lists)
+        # bounding sphere of each tool's grid (tool frame centre, radius), for adaptive neighbour lists
         self._tool_bounds = np.zeros((num_envs, 4))
-        self.tool_sphere = wp.zeros(num_envs, dtype=wp.vec4, device=dev)
-        self.tool_speed = wp.zeros(num_envs, dtype=float, device=dev)
         self.s_dims = (2, 2, 2)
         self.sdf = wp.full(num_envs * 8, FAR, dtype=float, device=dev)
         self.s_origin = wp.zeros(num_envs, dtype=wp.vec3, device=dev)
         self.s_voxel = wp.ones(num_envs, dtype=float, device=dev)
-        subs = config.substeps
-        self.tool_pos = wp.zeros(num_envs * subs, dtype=wp.vec3, device=dev)
-        self.tool_rot = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (num_envs * subs, 1)).astype(np.float32),
-                                 dtype=wp.quat, device=dev)
-        self.tool_lin_vel = wp.zeros(num_envs, dtype=wp.vec3, device=dev)
-        self.tool_ang_vel = wp.zeros(num_envs, dtype=wp.vec3, device=dev)
-        self.tool_com = wp.zeros(num_envs * subs, dtype=wp.vec3, device=dev)
+        self._make_tool_inputs()
         # impulse and angular impulse on each tool, one buffer: one zeroing and one read per step
         self._tool_wrench = wp.zeros(2 * num_envs, dtype=wp.vec3, device=dev)
         self.tool_impulse = self._tool_wrench[:num_envs]
@@ -733,16 +732,9 @@ class GranularSolver:
         mean wrench the particles applied to each tool over the step, world frame, torque about the
         tool's center of mass.
         """
-        poses = self._substep_poses(dt, tool_poses)
-        if poses is not None:  # host -> device copies into fixed buffers (graph-safe)
-            self.tool_pos.assign(poses[0].reshape(-1, 3))
-            self.tool_rot.assign(poses[1].reshape(-1, 4))
-            self.tool_lin_vel.assign(poses[2])
-            self.tool_ang_vel.assign(poses[3])
-            self.tool_com.assign(poses[4].reshape(-1, 3))
-            sphere, speed = self._tool_reach(tool_poses)
-            self.tool_sphere.assign(sphere)
-            self.tool_speed.assign(speed)
+        if tool_poses is not None:  # one host -> device copy into fixed buffers (graph-safe)
+            self._pack_tool_inputs(dt, tool_poses)
+            wp.copy(self._tool_inputs, self._tool_inputs_host)
         if not self._counts_valid:
             self._count_contacts(dt)
         if self._use_graph(dt):
@@ -759,21 +751,6 @@ class GranularSolver:
     def lost_neighbors(self) -> int:
         """Pairs dropped from full neighbour lists since the solver was made (should stay 0)."""
         return int(self._lost_neighbors.numpy()[0])
-
-    def _tool_reach(self, tool_poses) -> tuple[np.ndarray, np.ndarray]:
-        """Per environment: the tool's bounding sphere in the world (x, y, z, radius) and the fastest
-        speed of a point in it, at the start of the step."""
-        sphere = np.zeros((self.num_envs, 4), dtype=np.float32)
-        speed = np.zeros(self.num_envs, dtype=np.float32)
-        for e, pose in enumerate(tool_poses):
-            if pose is None or self.tools[e] is None:
-                continue
-            position, quat, lin_vel, ang_vel = (np.asarray(a, dtype=np.float64) for a in pose[:4])
-            offset = _quat_rotate(quat, self._tool_bounds[e, :3])
-            radius = self._tool_bounds[e, 3]
-            sphere[e] = [*(position + offset), radius]
-            speed[e] = np.linalg.norm(lin_vel) + np.linalg.norm(ang_vel) * (np.linalg.norm(offset) + radius)
-        return sphere, speed
 
     def _use_graph(self, dt: float) -> bool:
         """CUDA graph capture of a whole physics step: one launch instead of ~60 (small environments
@@ -891,24 +868,59 @@ class GranularSolver:
                                         self.neighbors, self.neighbor_count, self.extra_count,
                                         self._lost_neighbors], device=self.device)
 
-    def _substep_poses(self, dt: float, tool_poses):
-        """Tool pose at the end of each substep, advanced with the tool's velocity (host side)."""
-        if tool_poses is None:
-            return None
-        subs = self.config.substeps
+    def _make_tool_inputs(self) -> None:
+        """What the kernels need of the tools each step, in one device buffer filled by one copy from
+        pinned host memory (seven separate uploads cost more host time than a small step's kernels):
+        per environment and substep the tool's position, rotation and centre of mass at the substep's
+        end; per environment its linear and angular velocity, its bounding sphere in the world and the
+        fastest speed of a point in it (adaptive neighbour lists)."""
+        e, subs = self.num_envs, self.config.substeps
+        layout = (("tool_pos", wp.vec3, e * subs), ("tool_rot", wp.quat, e * subs), ("tool_com", wp.vec3, e * subs),
+                  ("tool_lin_vel", wp.vec3, e), ("tool_ang_vel", wp.vec3, e), ("tool_sphere", wp.vec4, e),
+                  ("tool_speed", float, e))
+        size = sum(wp.types.type_size_in_bytes(dtype) // 4 * count for _, dtype, count in layout)
+        self._tool_inputs = wp.zeros(size, dtype=float, device=self.device)
+        self._tool_inputs_host = wp.zeros(size, dtype=float, device="cpu", pinned=self.device.is_cuda)
+        host = self._tool_inputs_host.numpy()
+        self._tool_input_views = {}
+        offset = 0
+        for name, dtype, count in layout:
+            length = wp.types.type_size_in_bytes(dtype) // 4
+            # a typed view of the device buffer for the kernels; a (count, length) view of the host one
+            setattr(self, name, wp.array(ptr=self._tool_inputs.ptr + 4 * offset, dtype=dtype, shape=(count,),
+                                         device=self.device, copy=False))
+            self._tool_input_views[name] = host[offset:offset + count * length].reshape(count, length)
+            offset += count * length
+        self._tool_input_views["tool_rot"][:, 3] = 1.0  # identity until a pose arrives
+        wp.copy(self._tool_inputs, self._tool_inputs_host)
+
+    def _pack_tool_inputs(self, dt: float, tool_poses) -> None:
+        """Fills the pinned host buffer from the tool poses at the start of the step: each substep's
+        end pose advanced with the tool's velocity, and the reach of each tool (the previous step's
+        copy has finished: the wrench read at its end waited for the device)."""
+        subs, views = self.config.substeps, self._tool_input_views
         # (E, 16): position, quaternion, linear and angular velocity, centre of mass; no tool: identity
         state = np.zeros((self.num_envs, 16))
         state[:, 6] = 1.0
-        for e, pose in enumerate(tool_poses):
-            if pose is not None:
-                state[e] = np.concatenate([np.ravel(a) for a in pose])
+        present = np.array([pose is not None for pose in tool_poses])
+        if present.any():
+            state[present] = np.array([np.concatenate([np.ravel(a) for a in pose]) for pose in tool_poses
+                                       if pose is not None])
         p0, q0, v, w, c0 = state[:, 0:3], state[:, 3:7], state[:, 7:10], state[:, 10:13], state[:, 13:16]
         t = (dt * np.arange(1, subs + 1) / subs)[None, :, None]  # (1, S, 1)
-        pos = p0[:, None] + v[:, None] * t
-        com = c0[:, None] + v[:, None] * t + np.cross(w, c0 - p0)[:, None] * t
-        rot = _quat_mul(_quat_from_rotvec(w[:, None] * t), q0[:, None])
-        return (pos.astype(np.float32), rot.astype(np.float32), v.astype(np.float32), w.astype(np.float32),
-                com.astype(np.float32))
+        views["tool_pos"][:] = (p0[:, None] + v[:, None] * t).reshape(-1, 3)
+        views["tool_com"][:] = (c0[:, None] + v[:, None] * t + _cross(w, c0 - p0)[:, None] * t).reshape(-1, 3)
+        views["tool_rot"][:] = _quat_mul(_quat_from_rotvec(w[:, None] * t), q0[:, None]).reshape(-1, 4)
+        views["tool_lin_vel"][:] = v
+        views["tool_ang_vel"][:] = w
+        # reach: bounding sphere in the world, fastest point speed in it (0 where there is no tool)
+        has_tool = present & np.array([tool is not None for tool in self.tools])
+        offset = _quat_rotate(q0, self._tool_bounds[:, :3])
+        radius = self._tool_bounds[:, 3]
+        views["tool_sphere"][:, :3] = p0 + offset
+        views["tool_sphere"][:, 3] = radius
+        speed = np.linalg.norm(v, axis=1) + np.linalg.norm(w, axis=1) * (np.linalg.norm(offset, axis=1) + radius)
+        views["tool_speed"][:, 0] = np.where(has_tool, speed, 0.0)
 
 
 def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
@@ -921,10 +933,16 @@ def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     return np.where(small, q / np.sqrt(1 + 0.25 * angle ** 2), q)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis, broadcast (np.cross costs ~20 us of overhead a call; this runs per step)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """v (3,) rotated by the xyzw quaternion q."""
-    u, w = np.asarray(q[:3], dtype=np.float64), float(q[3])
-    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+    """Vectors v (..., 3) rotated by the xyzw quaternions q (..., 4), broadcast."""
+    u, w = q[..., :3], q[..., 3:4]
+    return v + 2.0 * _cross(u, _cross(u, v) + w * v)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
