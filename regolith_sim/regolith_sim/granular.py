@@ -48,6 +48,8 @@ import numpy as np
 import warp as wp
 
 wp.config.quiet = True
+# nothing here is differentiated: no adjoint kernels (half the compile time of this module)
+wp.set_module_options({"enable_backward": False})
 
 FAR = 1.0e3  # SDF value returned outside a tool's grid: no contact
 
