@@ -159,15 +159,15 @@ def main() -> None:
                         help="neighbour lists (GranularConfig.neighbor_rebuild; auto: adaptive on CUDA)")
     parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")
-    parser.add_argument("--fast-math", action="store_true",
-                        help="CUDA: compile the solver's kernels with fast math (approximate division and sqrt)")
+    parser.add_argument("--exact-math", action="store_true",
+                        help="CUDA: compile the solver's kernels without fast math (its default) for an A/B")
     parser.add_argument("--profile", action="store_true", help="CUDA: GPU time per kernel as well")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     wp.init()
-    if args.fast_math:
+    if args.exact_math:
         import regolith_sim.granular as granular_module  # noqa: PLC0415
-        wp.set_module_options({"fast_math": True}, module=granular_module)
+        wp.set_module_options({"fast_math": False}, module=granular_module)
     cuda = "cuda" in args.device
     envs = args.envs or ([1, 16] if cuda else [1])
     particles = args.particles or ([100_000] if cuda else [5_000, 20_000])
@@ -194,7 +194,7 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "granular", "date": datetime.date.today().isoformat(),
                                "device_name": name, "host": platform.node(), "warp": wp.__version__,
-                               "physics_rate_hz": 1 / DT, "fast_math": args.fast_math, "results": results,
+                               "physics_rate_hz": 1 / DT, "fast_math": not args.exact_math, "results": results,
                                **({"profiles": profiles} if profiles else {})}, indent=2))
     print(f"wrote {out}")
 

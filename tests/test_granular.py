@@ -424,8 +424,9 @@ def test_adaptive_lists_hold_every_pair_their_skins_need():
     assert solver.lost_neighbors() == 0 and extra.max() <= solver.extra_slots
     listed = np.zeros((n, n), dtype=int)
     for i in range(n):
-        entries = np.concatenate([lists[:own[i], i], lists[cfg.max_neighbors:cfg.max_neighbors + extra[i], i]])
-        np.add.at(listed[i], entries, 1)
+        extras = lists[cfg.max_neighbors:cfg.max_neighbors + extra[i], i]
+        assert np.all(np.diff(extras) > 0)  # sorted: the same lists whatever order a GPU's atomics ran in
+        np.add.at(listed[i], np.concatenate([lists[:own[i], i], extras]), 1)
     assert listed.max() == 1  # no pair twice
     assert np.all(listed[must] == 1), "a pair within its skin is missing"
     assert not np.any(listed[must_not]), "a pair beyond its skin is listed"
