@@ -10,6 +10,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import warp as wp
 from conftest import private_regolith_cache
 
 from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry
@@ -365,21 +366,29 @@ def test_hash_grid_size_changes_nothing_but_speed():
 
 @pytest.mark.parametrize("lists", LISTS)
 def test_environments_do_not_interact(lists):
-    """Two environments with overlapping particles: each evolves as if alone."""
+    """Two environments with overlapping particles: environment 0 evolves exactly as it does beside a
+    distant environment 1 (same grid, same code path), and as it does alone."""
     rng = np.random.default_rng(7)
     n = 300
     positions = np.array([0.5, 0.0, -0.1]) + rng.uniform(-0.02, 0.02, (n, 3))
-    alone = solver_with(n, neighbor_rebuild=lists)
-    alone.set_state(positions)
-    both = GranularSolver(GranularConfig(particles_per_env=n, neighbor_rebuild=lists), 2,
-                          [flat_terrain(), flat_terrain()])
-    both.set_material(1500.0, 0.9, 0.1)
-    both.set_gravity(G_MOON)
-    both.set_state(np.stack([positions, positions + rng.uniform(-0.005, 0.005, (n, 3))]))
-    for _ in range(25):
-        alone.step(DT)
-        both.step(DT)
-    np.testing.assert_allclose(both.positions()[0], alone.positions()[0], atol=1e-6)
+    overlapping = positions + rng.uniform(-0.005, 0.005, (n, 3))
+
+    def first_env(*others):
+        config = GranularConfig(particles_per_env=n, neighbor_rebuild=lists)
+        solver = GranularSolver(config, 1 + len(others), [flat_terrain()] * (1 + len(others)))
+        solver.set_material(1500.0, 0.9, 0.1)
+        solver.set_gravity(G_MOON)
+        solver.set_state(np.stack([positions, *others]))
+        for _ in range(25):
+            solver.step(DT)
+        return solver.positions()[0]
+
+    beside = first_env(overlapping)
+    np.testing.assert_array_equal(beside, first_env(positions + np.array([0.0, 0.3, 0.0])))
+    if wp.get_device().is_cpu:
+        # alone, the grid is built without groups; on the CPU it lists the same neighbours in the same
+        # order (on CUDA the order differs, and this explosive start amplifies rounding to centimetres)
+        np.testing.assert_allclose(beside, first_env(), atol=1e-6)
 
 
 def test_adaptive_lists_hold_every_pair_their_skins_need():
