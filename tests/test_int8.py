@@ -1,4 +1,4 @@
-"""Int8 weight-only layers for CPU acting (regolith_policy.dreamer.int8) against independent
+"""Int8 linear layers for CPU acting (regolith_policy.dreamer.int8) against independent
 computations, and a low-precision policy against its float32 original."""
 
 from __future__ import annotations
@@ -7,39 +7,68 @@ import numpy as np
 import pytest
 import torch
 
-from regolith_policy.dreamer import Agent, Space, load_policy, make_config
+from regolith_policy.dreamer import Agent, Space, int8, load_policy, make_config
 from regolith_policy.dreamer.agent import Policy
-from regolith_policy.dreamer.int8 import Int8BlockLinear, Int8Linear, available, quantize_int8_
+from regolith_policy.dreamer.int8 import Int8BlockLinear, Int8Linear, _has_vnni, available, backend, quantize_int8_
 from regolith_policy.dreamer.networks import BlockLinear, Linear
 
 torch.set_num_threads(1)
-pytestmark = pytest.mark.skipif(not available(), reason="no CPU int8 weight-only kernel in this torch")
+pytestmark = pytest.mark.skipif(not available(), reason="no CPU int8 linear kernel in this torch")
 
 
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a.double() - b.double()).norm() / b.double().norm())
 
 
-def test_int8_linear_is_the_product_with_the_rounded_weights():
+def kernels() -> list[str]:
+    """The preferred kernel, and the fallback where this torch has it too."""
+    found = [backend()]
+    if found[0] != 'int8pack' and hasattr(torch, '_weight_int8pack_mm'):
+        found.append('int8pack')
+    return found
+
+
+@pytest.fixture(params=kernels())
+def kernel(request, monkeypatch):
+    monkeypatch.setattr(int8, 'backend', lambda: request.param)
+    return request.param
+
+
+def test_int8_linear_is_the_product_with_the_rounded_weights(kernel):
     torch.manual_seed(0)
     layer = Linear(300, 96)
     layer.bias.data.normal_()
     x = torch.randn(5, 300)
     q = Int8Linear(layer)
-    # independent: per-row symmetric rounding to 127 levels, bf16 activations, float64 product
+    # independent: per-row symmetric rounding of the weights to 127 levels, float64 product
     w = layer.weight.detach().double()
-    step = (w.abs().amax(1, keepdim=True) / 127).bfloat16().double()
+    bias = layer.bias.detach().double()
+    xd = x.double()
+    assert q.kernel == kernel
+    if kernel == 'fbgemm':
+        # the input rounded to uint8 (7 bits without VNNI) over its range, zero included
+        step = w.abs().amax(1, keepdim=True) / 127
+        levels = 255 if _has_vnni() else 127
+        lo, hi = min(float(xd.min()), 0.0), max(float(xd.max()), 0.0)
+        x_step = (hi - lo) / levels
+        zero = round(-lo / x_step)
+        x_used = (torch.clamp(torch.round(xd / x_step) + zero, 0, levels) - zero) * x_step
+        tolerance = 1e-6                             # integer products: exact up to float32 output
+    else:
+        step = (w.abs().amax(1, keepdim=True) / 127).bfloat16().double()   # bf16 scales
+        x_used = x.bfloat16().double()               # bf16 activations
+        tolerance = 3e-3                             # up to the bf16 output
     w_rounded = torch.round(w / step).clamp(-127, 127) * step
-    expected = x.bfloat16().double() @ w_rounded.T + layer.bias.double()
+    expected = x_used @ w_rounded.T + bias
     with torch.no_grad():
         out = q(x)
         exact = layer(x)
     assert out.dtype == torch.float32 and out.shape == (5, 96)
-    assert rel(out, expected) < 3e-3                # what the kernel computes, up to bf16 output
+    assert rel(out, expected) < tolerance           # what the kernel computes
     assert 1e-4 < rel(out, exact) < 2e-2            # quantized for real, and close to float32
 
 
-def test_int8_block_linear_keeps_the_blocks_apart():
+def test_int8_block_linear_keeps_the_blocks_apart(kernel):
     torch.manual_seed(1)
     layer = BlockLinear(4 * 64, 4 * 48, 4)
     layer.bias.data.normal_()

@@ -1,25 +1,84 @@
-"""Weight-only int8 linear layers for acting on a CPU.
+"""Int8 linear layers for acting on a CPU.
 
 A deployed step (encoder, RSSM posterior step, actor) at batch 1 multiplies vectors by ~54M weights
 (the paper_proprio preset): it streams the weights from memory once per step, so its time is set by
 their bytes, not by arithmetic. Storing them as int8 with one scale per output channel (symmetric,
-round to nearest) moves a quarter of the float32 bytes; PyTorch's CPU kernel for this
-(`torch._weight_int8pack_mm`, the one gpt-fast and torchao's int8 weight-only mode use) takes bf16
-activations and accumulates in float32.
+round to nearest) moves a quarter of the float32 bytes. Two kernels, the faster where it exists:
+
+- "fbgemm" (PyTorch's x86 quantized engine, `torch.ops.quantized.linear_dynamic`): each call
+  quantizes its input to uint8 with one affine scale for the whole input (min/max, round to
+  nearest), multiplies in integers with int32 accumulation and rescales to float32. On CPUs with
+  VNNI (this project's machines have AVX512-VNNI) the products cannot saturate, so the full 8 bits
+  are used; elsewhere the inputs get 7 (`reduce_range`), as fbgemm requires there. Measured on the
+  paper_proprio step here: 4.0 ms against 6-8 ms for the kernel below (one run each, a busy 2-core VM).
+  PyTorch marks this eager quantization API deprecated (torch 2.13 still ships it and the project
+  pins 2.13); without it the layers fall back to:
+- "int8pack" (`torch._weight_int8pack_mm`, the kernel gpt-fast and torchao's int8 weight-only mode
+  use): bf16 activations, float32 accumulation.
 
 Precision: a weight's rounding error is at most half a step, max|w_row| / 254, about 0.4% of a
-row's largest weight; with the bf16 activations, outputs carry relative errors of the order of 1e-3
-to 1e-2, the same order as the bf16 autocast the policy runs under on CUDA (tests/test_dreamer.py
-bounds both the layer error and a rolled-out policy's drift against float32). Only for acting:
-the layers hold no gradients, and training keeps float32 weights.
+row's largest weight; the input's rounding (uint8 over its range, or bf16) adds relative errors of
+the same order, so outputs carry relative errors of 1e-3 to 1e-2, like the bf16 autocast the policy
+runs under on CUDA (tests/test_int8.py bounds the layer error against independent computations and
+a rolled-out policy's drift against float32). Only for acting: the layers hold no gradients, and
+training keeps float32 weights.
 """
 
 from __future__ import annotations
+
+import functools
+import warnings
 
 import torch
 import torch.nn as nn
 
 from .networks import BlockLinear
+
+
+@functools.cache
+def backend() -> str | None:
+    """The int8 kernel this PyTorch build and CPU have: "fbgemm", "int8pack" or None."""
+    try:
+        if 'x86' in torch.backends.quantized.supported_engines or 'fbgemm' in torch.backends.quantized.supported_engines:
+            _Fbgemm(torch.zeros(8, 64), None)(torch.zeros(1, 64))
+            return 'fbgemm'
+    except (RuntimeError, NotImplementedError, AttributeError):
+        pass
+    if hasattr(torch, '_weight_int8pack_mm'):
+        try:
+            _int8_mm(torch.zeros(1, 64), torch.zeros(8, 64, dtype=torch.int8), torch.ones(8, dtype=torch.bfloat16))
+            return 'int8pack'
+        except (RuntimeError, NotImplementedError):
+            pass
+    return None
+
+
+@functools.cache
+def _has_vnni() -> bool:
+    """Whether fbgemm's uint8 x int8 products accumulate without saturating (VNNI instructions)."""
+    try:
+        with open('/proc/cpuinfo') as f:
+            flags = f.read()
+    except OSError:
+        return False
+    return ' avx512_vnni' in flags or ' avx_vnni' in flags
+
+
+class _Fbgemm:
+    """One (N, K) weight prepacked for fbgemm's dynamic int8 linear (per output channel scales)."""
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None):
+        w = weight.detach().float()
+        scale = (w.abs().amax(dim=1).clamp(min=1e-30) / 127.0).double()
+        with warnings.catch_warnings():  # the eager quantization API's deprecation notices
+            warnings.simplefilter('ignore')
+            q = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.int64), 0, torch.qint8)
+            self.packed = torch.ops.quantized.linear_prepack(q, None if bias is None else bias.detach().float())
+        self.reduce_range = not _has_vnni()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """(M, K) -> (M, N) float32."""
+        return torch.ops.quantized.linear_dynamic(x.float().contiguous(), self.packed, self.reduce_range)
 
 
 def _quantize_rows(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -56,16 +115,24 @@ class Int8Linear(nn.Module):
 
     def __init__(self, linear: nn.Linear):
         super().__init__()
-        q, scale = _quantize_rows(linear.weight)
-        self.register_buffer('q', q)
-        self.register_buffer('scale', scale)
-        bias = linear.bias.detach().float() if linear.bias is not None else torch.zeros(q.shape[0])
-        self.register_buffer('bias', bias.clone())
         self.in_features, self.out_features = linear.in_features, linear.out_features
+        bias = linear.bias.detach().float() if linear.bias is not None else torch.zeros(linear.out_features)
+        self.kernel = backend()
+        if self.kernel == 'fbgemm':
+            self.fbgemm = _Fbgemm(linear.weight, bias)
+        else:
+            q, scale = _quantize_rows(linear.weight)
+            self.register_buffer('q', q)
+            self.register_buffer('scale', scale)
+            self.register_buffer('bias', bias.clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
-        y = _int8_mm(x.reshape(-1, self.in_features), self.q, self.scale).float() + self.bias
+        x2 = x.reshape(-1, self.in_features)
+        if self.kernel == 'fbgemm':
+            y = self.fbgemm(x2)
+        else:
+            y = _int8_mm(x2, self.q, self.scale).float() + self.bias
         return y.reshape(*lead, self.out_features).to(x.dtype)
 
 
@@ -76,27 +143,30 @@ class Int8BlockLinear(nn.Module):
         super().__init__()
         self.blocks = layer.blocks
         G, I, O = layer.weight.shape
-        qs, scales = zip(*(_quantize_rows(layer.weight[g].t()) for g in range(G)))
-        self.register_buffer('q', torch.stack(qs))            # (G, O, I)
-        self.register_buffer('scale', torch.stack(scales))    # (G, O)
-        self.register_buffer('bias', layer.bias.detach().float().clone())
+        self.kernel = backend()
+        bias = layer.bias.detach().float()
+        if self.kernel == 'fbgemm':
+            self.fbgemm = [_Fbgemm(layer.weight[g].t(), bias.reshape(G, O)[g]) for g in range(G)]
+        else:
+            qs, scales = zip(*(_quantize_rows(layer.weight[g].t()) for g in range(G)))
+            self.register_buffer('q', torch.stack(qs))            # (G, O, I)
+            self.register_buffer('scale', torch.stack(scales))    # (G, O)
+            self.register_buffer('bias', bias.clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         xs = x.reshape(-1, self.blocks, x.shape[-1] // self.blocks)
-        y = torch.cat([_int8_mm(xs[:, g], self.q[g], self.scale[g]) for g in range(self.blocks)], -1)
-        return (y.float() + self.bias).reshape(*lead, -1).to(x.dtype)
+        if self.kernel == 'fbgemm':
+            y = torch.cat([self.fbgemm[g](xs[:, g]) for g in range(self.blocks)], -1)
+        else:
+            y = torch.cat([_int8_mm(xs[:, g], self.q[g], self.scale[g]) for g in range(self.blocks)], -1)
+            y = y.float() + self.bias
+        return y.reshape(*lead, -1).to(x.dtype)
 
 
 def available() -> bool:
-    """Whether this PyTorch build has the CPU int8 weight-only kernel."""
-    if not hasattr(torch, '_weight_int8pack_mm'):
-        return False
-    try:
-        _int8_mm(torch.zeros(1, 64), torch.zeros(8, 64, dtype=torch.int8), torch.ones(8, dtype=torch.bfloat16))
-    except (RuntimeError, NotImplementedError):
-        return False
-    return True
+    """Whether this PyTorch build has a CPU int8 kernel (backend())."""
+    return backend() is not None
 
 
 def quantize_int8_(module: nn.Module, min_params: int = 65_536) -> int:
@@ -106,7 +176,7 @@ def quantize_int8_(module: nn.Module, min_params: int = 65_536) -> int:
     if any(p.device.type != 'cpu' for p in module.parameters()):
         raise ValueError('int8 weight-only layers are for acting on a CPU; the module is not on the CPU')
     if not available():
-        raise RuntimeError('this PyTorch build lacks the CPU int8 weight-only kernel (torch._weight_int8pack_mm)')
+        raise RuntimeError('this PyTorch build has no CPU int8 linear kernel (fbgemm or torch._weight_int8pack_mm)')
     converted = 0
     for name, child in list(module.named_children()):
         if isinstance(child, BlockLinear) and child.weight.numel() >= min_params:
