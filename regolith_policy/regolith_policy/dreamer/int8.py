@@ -9,8 +9,9 @@ round to nearest) moves a quarter of the float32 bytes. Two kernels, the faster 
   quantizes its input to uint8 with one affine scale for the whole input (min/max, round to
   nearest), multiplies in integers with int32 accumulation and rescales to float32. On CPUs with
   VNNI (this project's machines have AVX512-VNNI) the products cannot saturate, so the full 8 bits
-  are used; elsewhere the inputs get 7 (`reduce_range`), as fbgemm requires there. Measured on the
-  paper_proprio step here: 4.0 ms against 6-8 ms for the kernel below (one run each, a busy 2-core VM).
+  are used; elsewhere the inputs get 7 (`reduce_range`), as fbgemm requires there. 1.75x faster
+  than the kernel below on a 4096 x 4096 layer here; the paper_proprio step takes 4.5 ms with it
+  (float32: 9.0 ms; benchmarks/bench_dreamer.py --device cpu).
   PyTorch marks this eager quantization API deprecated (torch 2.13 still ships it and the project
   pins 2.13); without it the layers fall back to:
 - "int8pack" (`torch._weight_int8pack_mm`, the kernel gpt-fast and torchao's int8 weight-only mode
