@@ -93,9 +93,9 @@ class GranularConfig:
     #   adaptive_skin_floor * radius plus adaptive_speed_factor x dt x (the speed at which it closes,
     #   the radial part of its relative velocity, plus the surface speed of a tool near either
     #   particle; the factor allows for contacts changing velocities within the step; the floor,
-    #   for resting particles that a push sets moving). Resting particles, most of a pile, list only
-    #   their touching neighbours (2-3x fewer than with a fixed skin of one radius), while fast pairs
-    #   get wider skins than a fixed one would give them. The particle moving fastest (by own plus tool
+    #   for resting particles that a push sets moving). Resting particles, most of a pile, list
+    #   little more than their touching neighbours (10 a particle in a settled pile against 16 with
+    #   a fixed skin of one radius), while fast pairs get wider skins than a fixed one gives them. The particle moving fastest (by own plus tool
     #   speed) finds each pair in its hash grid query; where the slower one's narrower query cannot
     #   see it, it enters the pair into the slower one's list too, so every list stays symmetric.
     # - "auto": "adaptive" on CUDA; on the CPU the fixed skin, rebuilt only once some particle may
