@@ -11,9 +11,12 @@ offers it, as rosbag2 does, so latched messages published before the recorder st
 recorded too. The offered QoS of the publishers and their type hash go into the bag.
 
 No message loss at full rate: each subscription keeps a deep queue (RECORD_QUEUE_DEPTH) in DDS,
-and its callback drains everything queued before returning (the executor itself hands over only
-one message per subscription per wait), so a burst never overflows the queue while the Python
-side catches up. log_time is the receive time (the middleware's reception timestamp; sim time
+and a callback drains everything queued on every subscription before returning (the executor
+itself hands over only one message per subscription per wait), so a burst never overflows the
+queue while the Python side catches up. After a callback that recorded something the loop waits
+RECORD_BATCH_S before the next wait, so that one wait takes a batch: rclpy's executor spends about
+half a millisecond of Python building each wait set, which one wait per message (1500 per second
+in the default graph) made most of the recorder's CPU. log_time is the receive time (the middleware's reception timestamp; sim time
 with --use-sim-time), publish_time the publisher's source timestamp, sequence the publication
 sequence number.
 
@@ -38,6 +41,8 @@ from regolith_bringup.bag import qos as bag_qos
 from regolith_bringup.bag.writer import STORAGE_PRESETS
 
 RECORD_QUEUE_DEPTH = 1000   # per-topic DDS reader queue; far more than any burst the graph makes
+RECORD_BATCH_S = 0.01       # pause after a recording callback (see the module doc); 10 ms of the
+                            # fastest topic (250 Hz) is 3 messages, well inside RECORD_QUEUE_DEPTH
 DEFAULT_POLLING_MS = 100    # rosbag2's default --polling-interval
 DEFAULT_NODE_NAME = 'rosbag2_recorder'
 DRAIN_QUIET_S = 0.2         # at shutdown: stop once nothing has arrived for this long ...
@@ -141,6 +146,7 @@ class Recorder:
         self.log = log
         self.counts: Dict[str, int] = {}
         self._subscriptions = {}
+        self._takers = []  # (topic, subscription, message class) for drain_all
         self._skipped = set()
         self.last_message_time = time.monotonic()
         self._clock = node.get_clock()
@@ -223,23 +229,17 @@ class Recorder:
             self._skip(name, str(e))
             return
         self.counts[name] = 0
-        holder = {}
 
         def callback(data, info):
             self._record(name, data, info)
-            # Take the rest of the backlog now: the executor would hand it over one message per
+            # Take every backlog now: the executor would hand them over one message per topic per
             # wait cycle, slower than a burst arrives.
-            sub = holder['sub']
-            with sub.handle:
-                while True:
-                    taken = sub.handle.take_message(msg_class, True)
-                    if taken is None:
-                        break
-                    self._record(name, taken[0], taken[1])
+            self.drain_all()
 
-        holder['sub'] = self.node.create_subscription(
+        sub = self.node.create_subscription(
             msg_class, name, callback, self._request_qos(name, publishers), raw=True)
-        self._subscriptions[name] = holder['sub']
+        self._subscriptions[name] = sub
+        self._takers.append((name, sub, msg_class))
         self.node.get_logger().info(f"Subscribed to topic '{name}'")
 
     def _record(self, name: str, data: bytes, info) -> None:
@@ -256,6 +256,17 @@ class Recorder:
                           sequence=info.get('publication_sequence_number') or 0)
         self.counts[name] += 1
         self.last_message_time = time.monotonic()
+
+    def drain_all(self) -> None:
+        """Record everything queued on every subscription. The executor's remaining handlers of
+        the same wait then find their queue empty and call nothing."""
+        for name, sub, msg_class in self._takers:
+            with sub.handle:
+                while True:
+                    taken = sub.handle.take_message(msg_class, True)
+                    if taken is None:
+                        break
+                    self._record(name, taken[0], taken[1])
 
     @property
     def message_count(self) -> int:
@@ -348,7 +359,10 @@ def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None,
         node.get_logger().info(f'Recording to {writer.directory}...')
         try:
             while not stop.is_set() and context.ok():
+                before = recorder.message_count
                 executor.spin_once(timeout_sec=0.1)
+                if recorder.message_count != before:
+                    stop.wait(RECORD_BATCH_S)  # let a batch gather for the next wait (module doc)
             # Drain what is already queued or in flight, then close the file properly.
             deadline = time.monotonic() + DRAIN_MAX_S
             while context.ok() and time.monotonic() < deadline and \
