@@ -106,8 +106,11 @@ class ControllerNode(Node):
             self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         if self.command_lockstep:
             # on the steady clock: with use_sim_time a waiting state stops sim time, so a timer on the
-            # node's clock would never fire while it waits
-            self.create_timer(0.01, self._flush_pending_on_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            # node's clock would never fire while it waits. A tenth of the shorter of the two periods
+            # it serves (1 s and 10 s by default): each tick costs the executor a wait cycle, and at
+            # 100 Hz those took a fifth of the node's CPU in the graph.
+            period = float(np.clip(min(self.command_wait_timeout, self.command_resend_period) / 10, 0.005, 0.1))
+            self.create_timer(period, self._flush_pending_on_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         # TCP poses of recent joint states by stamp: a command's displacement applies to the pose
         # at its header.stamp (the observation it answers) when known, else to the latest pose.
