@@ -17,4 +17,6 @@ esac
 source "$REGOLITH_ROOT/ros2_ws/install/setup.bash"
 export ROS_DISTRO=${ROS_DISTRO:-jazzy}
 export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
+# faster discovery at start-up (see the file); a profile of your own takes precedence
+export FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$REGOLITH_ROOT/ros2_ws/src/regolith_bringup/config/fastdds.xml}
 export PYTHONUNBUFFERED=1

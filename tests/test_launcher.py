@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -49,3 +52,26 @@ def test_overrides_are_yaml_and_bad_files_are_clear_errors(tmp_path):
         load_config(missing)
     with pytest.raises(ConfigError, match="unknown|not in|no node"):
         load_config(CONFIG / "graph.yaml", {"planner": {"rate": 1}})
+
+
+def test_the_nodes_get_the_packages_fast_dds_profile_unless_one_is_chosen(monkeypatch):
+    from regolith_bringup.launcher import node_environment
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
+    monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE", raising=False)
+    profile = Path(node_environment()["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert profile.name == "fastdds.xml" and profile.read_bytes() == (CONFIG / "fastdds.xml").read_bytes()
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/somewhere/mine.xml")
+    assert node_environment()["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/somewhere/mine.xml"
+
+
+def test_the_fast_dds_profile_parses(tmp_path):
+    """Fast DDS ignores a profile it cannot parse, saying so only on stderr: a node started with
+    ours must print no XML error (and one with a broken profile does, so the check can fail)."""
+    broken = tmp_path / "broken.xml"
+    broken.write_text((CONFIG / "fastdds.xml").read_text().replace("<sec>0</sec>", "<sec>soon</sec>"))
+    script = "import rclpy; rclpy.init(); rclpy.create_node('profile_check'); rclpy.shutdown()"
+    for profile, fails in ((CONFIG / "fastdds.xml", False), (broken, True)):
+        env = dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile))
+        run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        assert ("XMLPARSER" in run.stdout + run.stderr) is fails, run.stdout + run.stderr

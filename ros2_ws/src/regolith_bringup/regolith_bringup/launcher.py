@@ -114,6 +114,21 @@ def parameters_file(config: dict, directory: Path) -> Path:
     return path
 
 
+def node_environment() -> dict:
+    """The nodes' environment: this one, unbuffered, and with the package's Fast DDS profile
+    (config/fastdds.xml: faster discovery at start-up) unless a profile is chosen already."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if not env.get("FASTRTPS_DEFAULT_PROFILES_FILE") and not env.get("FASTDDS_DEFAULT_PROFILES_FILE"):
+        try:
+            from ament_index_python.packages import get_package_share_directory
+            profile = Path(get_package_share_directory("regolith_bringup")) / "config" / "fastdds.xml"
+        except (ImportError, LookupError):  # not installed as a package (PackageNotFoundError is a KeyError)
+            profile = None
+        if profile is not None and profile.is_file():
+            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
+    return env
+
+
 class Graph:
     def __init__(self, config: dict, log=print):
         self.config = config
@@ -130,7 +145,7 @@ class Graph:
             cmd = ["ros2", "run", node["package"], node["executable"], "--ros-args", "-r", f"__node:={name}",
                    "--params-file", str(self.params_path)]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
-                                    env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                    env=node_environment())
             self.procs[name] = proc
             thread = threading.Thread(target=self._pump, args=(name, proc), daemon=True)
             thread.start()
