@@ -8,7 +8,12 @@ the recorder: the full default graph). Same particles, solver settings, tool, te
 The figure per variant is physics steps per wall second of the episode itself (start-up and pile
 settling excluded; the simulator logs the episode's start and end).
 
-    python benchmarks/bench_graph.py [--duration 5] [--particles 3000]
+This VM's speed drifts by 20-30% over minutes (the same in-process episode ran at 69-93 steps/s on
+one day), more than the overhead being measured, so the variants run in interleaved rounds (the
+order rotating each round) and the ratios are of the medians over rounds; every round's figures are
+written too.
+
+    python benchmarks/bench_graph.py [--rounds 3] [--duration 5] [--particles 3000]
 
 Writes benchmarks/results/graph_cpu.json.
 """
@@ -25,6 +30,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 GRAPH = ROOT / "ros2_ws/src/regolith_bringup/config/graph.yaml"
@@ -118,29 +125,45 @@ def over_topics(duration: float, particles: int, iterations: int, full: bool, do
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the three variants")
     parser.add_argument("--duration", type=float, default=5.0, help="episode length, sim s")
     parser.add_argument("--particles", type=int, default=3000)
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/graph_cpu.json")
     args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error("--rounds must be at least 1")
     over_topics(1.0, args.particles, args.iterations, False, 71)  # warm: pile and SDF caches, kernels
-    results, cpu = {}, {}
-    for name, fn in (("in_process", lambda: (in_process(args.duration, args.particles, args.iterations), None)),
-                     ("graph_core", lambda: over_topics(args.duration, args.particles, args.iterations, False, 72)),
-                     ("graph_full", lambda: over_topics(args.duration, args.particles, args.iterations, True, 73))):
-        results[name], cores = fn()
-        print(f"{name:11s} {results[name]:7.1f} physics steps/s (real-time factor {results[name] / 250:.3f})", flush=True)
-        if cores is not None:
-            cpu[name] = cores
-            print("            CPU over the episode (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in cores.items()))
-    ratios = {k: results[k] / results["in_process"] for k in ("graph_core", "graph_full")}
-    print(f"graph / in-process: core {ratios['graph_core']:.2f}, full {ratios['graph_full']:.2f}")
+    variants = {"in_process": lambda: (in_process(args.duration, args.particles, args.iterations), None),
+                "graph_core": lambda: over_topics(args.duration, args.particles, args.iterations, False, 72),
+                "graph_full": lambda: over_topics(args.duration, args.particles, args.iterations, True, 73)}
+    names = list(variants)
+    rounds: list[dict] = []
+    for r in range(args.rounds):
+        figures, cpu = {}, {}
+        for name in names[r % 3:] + names[:r % 3]:  # rotate the order: no variant always runs first
+            figures[name], cores = variants[name]()
+            print(f"round {r + 1} {name:11s} {figures[name]:7.1f} physics steps/s "
+                  f"(real-time factor {figures[name] / 250:.3f})", flush=True)
+            if cores is not None:
+                cpu[name] = cores
+                print("            CPU over the episode (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in cores.items()))
+        rounds.append({"steps_per_s": figures, "node_cpu_cores_during_episode": cpu,
+                       "ratio_to_in_process": {k: figures[k] / figures["in_process"] for k in names[1:]}})
+    median = {k: float(np.median([r["steps_per_s"][k] for r in rounds])) for k in names}
+    ratios = {k: median[k] / median["in_process"] for k in names[1:]}
+    spread = {k: [round(min(r["steps_per_s"][k] for r in rounds), 1), round(max(r["steps_per_s"][k] for r in rounds), 1)]
+              for k in names}
+    print("median steps/s: " + ", ".join(f"{k} {v:.1f} (range {spread[k][0]}-{spread[k][1]})" for k, v in median.items()))
+    print(f"graph / in-process (medians): core {ratios['graph_core']:.2f}, full {ratios['graph_full']:.2f}")
     args.out.write_text(json.dumps({
         "benchmark": "graph overhead", "date": datetime.date.today().isoformat(), "host": platform.node(),
         "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "duration_sim_s": args.duration,
-        "particles": args.particles, "iterations": args.iterations, "steps_per_s": results,
-        "ratio_to_in_process": ratios, "node_cpu_cores_during_episode": cpu,
-        "note": "core = simulator + controller + policy; full = + depth camera (5 Hz) + recorder"}, indent=2))
+        "particles": args.particles, "iterations": args.iterations, "rounds": args.rounds,
+        "steps_per_s_median": median, "steps_per_s_range": spread, "ratio_to_in_process": ratios,
+        "per_round": rounds,
+        "note": "core = simulator + controller + policy; full = + depth camera (5 Hz) + recorder; ratios are "
+                "of the medians over interleaved rounds"}, indent=2))
     print(f"wrote {args.out}")
 
 
