@@ -108,7 +108,7 @@ class ControllerNode(Node):
             # on the steady clock: with use_sim_time a waiting state stops sim time, so a timer on the
             # node's clock would never fire while it waits. A tenth of the shorter of the two periods
             # it serves (1 s and 10 s by default): each tick costs the executor a wait cycle, and at
-            # 100 Hz those took a fifth of the node's CPU in the graph.
+            # 100 Hz those took about a fifth of the node's CPU in the graph (988 -> 759 ms per 5 s).
             period = float(np.clip(min(self.command_wait_timeout, self.command_resend_period) / 10, 0.005, 0.1))
             self.create_timer(period, self._flush_pending_on_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
 

@@ -16,9 +16,9 @@ itself hands over only one message per subscription per wait), so a burst never 
 queue while the Python side catches up. After a callback that recorded something the loop waits
 RECORD_BATCH_S before the next wait, so that one wait takes a batch: rclpy's executor spends about
 half a millisecond of Python building each wait set, which one wait per message (1500 per second
-in the default graph) made most of the recorder's CPU. log_time is the receive time (the middleware's reception timestamp; sim time
-with --use-sim-time), publish_time the publisher's source timestamp, sequence the publication
-sequence number.
+in the default graph) made most of the recorder's CPU. log_time is the receive time (the
+middleware's reception timestamp; sim time with --use-sim-time), publish_time the publisher's
+source timestamp, sequence the publication sequence number.
 
 SIGINT / SIGTERM stop the recording cleanly: queued messages are drained, the MCAP file gets
 its summary and metadata.yaml is written; per-topic counts are printed at the end.
