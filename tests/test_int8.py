@@ -111,6 +111,10 @@ def test_low_precision_policy_acts_like_the_float32_one(tmp_path):
     lowp = Policy(SPACE, 6, cfg, device='cpu', prior=False)   # same seed: same weights
     lowp.net.eval()
     assert lowp.to_low_precision() > 1_000_000
+    # fbgemm without VNNI rounds the layers' inputs to 7 bits (reduce_range), a step twice as coarse:
+    # 0.030 on an AVX2-only CPU here, against under 0.02 with 8 bits (AVX512-VNNI)
+    seven_bit_inputs = backend() == 'fbgemm' and not _has_vnni()
+    deter_bound = 4e-2 if seven_bit_inputs else 2e-2
     rng = np.random.default_rng(0)
     ca, cb = exact.initial(1), lowp.initial(1)
     first = True
@@ -124,7 +128,7 @@ def test_low_precision_policy_acts_like_the_float32_one(tmp_path):
         if t == 0:  # the same state: the first deter is exactly zero (zero biases), actions differ a little
             assert np.abs(act_a - act_b).max() < 0.05 and np.abs(act_a).max() > 0.1
         if t == 1:  # one step on from nearly the same state
-            assert 1e-5 < rel(cb['deter'], ca['deter']) < 2e-2
+            assert 1e-5 < rel(cb['deter'], ca['deter']) < deter_bound
             assert np.abs(act_a - act_b).max() < 0.05
     # the sampled latents may part ways over time, the recurrent state must not blow up
     assert torch.isfinite(cb['deter']).all() and np.isfinite(act_b).all()

@@ -8,10 +8,13 @@ round to nearest) moves a quarter of the float32 bytes. Two kernels, the faster 
 - "fbgemm" (PyTorch's x86 quantized engine, `torch.ops.quantized.linear_dynamic`): each call
   quantizes its input to uint8 with one affine scale for the whole input (min/max, round to
   nearest), multiplies in integers with int32 accumulation and rescales to float32. On CPUs with
-  VNNI (this project's machines have AVX512-VNNI) the products cannot saturate, so the full 8 bits
-  are used; elsewhere the inputs get 7 (`reduce_range`), as fbgemm requires there. 1.75x faster
-  than the kernel below on a 4096 x 4096 layer here; the paper_proprio step takes 4.5 ms with it
-  (float32: 9.0 ms; benchmarks/bench_dreamer.py --device cpu).
+  VNNI the products cannot saturate, so the full 8 bits are used; elsewhere the inputs get 7
+  (`reduce_range`), as fbgemm requires there, which doubles their rounding error. The project's
+  2-core machine varies between sessions (benchmarks/bench_dreamer.py --device cpu):
+  - with AVX512-VNNI (dreamer_cpu.json): 1.75x faster than the kernel below on a 4096 x 4096
+    layer; the paper_proprio step takes 4.5 ms with it (float32: 9.0 ms);
+  - an AVX2-only EPYC (dreamer_cpu_epyc_avx2.json): 0.55 against 1.19 ms on that layer (relative
+    error 2.0e-2 against 9.2e-3); paper_proprio 5.4 ms (float32: 10.4 ms).
   PyTorch marks this eager quantization API deprecated (torch 2.13 still ships it and the project
   pins 2.13); without it the layers fall back to:
 - "int8pack" (`torch._weight_int8pack_mm`, the kernel gpt-fast and torchao's int8 weight-only mode
