@@ -141,7 +141,7 @@ def main() -> None:
     rounds: list[dict] = []
     for r in range(args.rounds):
         figures, cpu = {}, {}
-        for name in names[r % 3:] + names[:r % 3]:  # rotate the order: no variant always runs first
+        for name in names[r % len(names):] + names[:r % len(names)]:  # rotate the order: no variant always runs first
             figures[name], cores = variants[name]()
             print(f"round {r + 1} {name:11s} {figures[name]:7.1f} physics steps/s "
                   f"(real-time factor {figures[name] / 250:.3f})", flush=True)
