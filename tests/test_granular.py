@@ -443,6 +443,58 @@ def test_adaptive_lists_hold_every_pair_their_skins_need():
     assert extra.sum() > 50  # the case of interest happened
 
 
+def gas_swept_by_a_cup(tool_speed, steps=60, **config):
+    """A dense gas (particles 0.3 m/s apart on average) that a cup sweeps through: (unlisted contacts
+    after each step, the solver)."""
+    rng = np.random.default_rng(11)
+    n = 1500
+    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
+    solver = solver_with(n, flat_terrain(z=-5.0), tools=[geometry], neighbor_rebuild="adaptive", **config)
+    positions = gas(n, solver.config.radius, rng)
+    solver.set_state(positions, rng.normal(0.0, 0.3, (n, 3)))
+    solver.set_gravity(0.0)
+    start, velocity = positions.mean(axis=0) + np.array([0.0, -0.1, 0.0]), np.array([0.0, tool_speed, 0.0])
+    unlisted = []
+    for k in range(steps):
+        p = start + velocity * DT * k
+        solver.step(DT, [(p, np.array([0.0, 0.0, 0.0, 1.0]), velocity, np.zeros(3), p)])
+        unlisted.append(solver.unlisted_contacts())
+    return np.array(unlisted), solver
+
+
+@pytest.mark.parametrize("tool_speed", [0.25, 0.6])
+@pytest.mark.parametrize("list_steps", [1, 2])
+def test_adaptive_lists_see_the_contacts_until_the_next_build(list_steps, tool_speed):
+    """Between builds, the contacts the solver solves must be in the lists built before: after every
+    step, no (or almost no) pair within contact reach is missing from them. Lists that serve two
+    steps do so at the slower tool speed; at the faster one they must be rebuilt every step (the
+    tool's part of the skin would outgrow the fixed skin)."""
+    unlisted, solver = gas_swept_by_a_cup(tool_speed, neighbor_steps=list_steps)
+    assert solver.lost_neighbors() == 0
+    assert unlisted.sum() <= 2, unlisted
+    two_step = list_steps == 2 and tool_speed < 0.3
+    assert solver.neighbor_builds == (30 if two_step else 60)  # the new state's build serves the first step
+
+
+@pytest.mark.parametrize("second_speed, builds", [(0.12, 1), (0.2, 2)])
+def test_two_step_lists_are_rebuilt_when_a_tool_speeds_up(second_speed, builds):
+    """A tool more than a quarter faster than at the build outruns its part of the skins: the second
+    step of a two-step list builds anew."""
+    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
+    solver = solver_with(200, flat_terrain(), tools=[geometry], neighbor_rebuild="adaptive", neighbor_steps=2)
+    solver.set_state(gas(200, solver.config.radius, np.random.default_rng(3)))
+    for speed in (0.1, second_speed):
+        p = np.array([0.5, -0.1, 0.3])
+        solver.step(DT, [(p, np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, speed, 0.0]), np.zeros(3), p)])
+    assert solver.neighbor_builds == builds
+
+
+def test_unlisted_contacts_are_detected():
+    """The check above can fail: skins far too thin for the motion leave contacts unlisted."""
+    unlisted, _ = gas_swept_by_a_cup(0.25, steps=20, adaptive_skin_floor=0.0, adaptive_speed_factor=0.3)
+    assert unlisted.sum() > 100
+
+
 def test_bad_material_is_rejected():
     solver = solver_with(10)
     with pytest.raises(ValueError, match="density"):

@@ -80,6 +80,9 @@ class GranularConfig:
     # thousand particles (64: 1.10-1.15x faster steps at 3k-20k particles, the same trajectory: a
     # cell shared by distant points only adds candidates that the distance test drops).
     hash_grid_dim: int = 0
+    # Hash grid cell width over the lists' base radius: with 1 a query visits 27 cells holding about
+    # 6 times the candidates its sphere does; smaller cells visit more cells for fewer candidates.
+    hash_cell_ratio: float = 1.0
     # Shock propagation (1/m): in the particle-particle solve the lower particle of a pair counts as
     # exp(shock_propagation * dz) times heavier, so stacks stop compressing like a soft fluid under
     # Jacobi iterations. It breaks the transmission of weight through stacks (a scoop would feel only
@@ -89,15 +92,19 @@ class GranularConfig:
     # Neighbour (Verlet) lists. A pair is listed when its distance is below the interaction distance
     # (contact plus cohesion range) plus a skin for the motion until the next build.
     # - "always": a fixed skin of neighbor_margin * radius, lists rebuilt every physics step.
-    # - "adaptive": rebuilt every step, and each pair gets the skin its own motion needs:
-    #   adaptive_skin_floor * radius plus adaptive_speed_factor x dt x (the speed at which it closes,
+    # - "adaptive": rebuilt every neighbor_steps physics steps (more often while a tool moves fast
+    #   or speeds up: GranularSolver._build_span), and each pair gets the skin its own motion over
+    #   them needs (T = those steps x dt):
+    #   adaptive_skin_floor * radius plus adaptive_speed_factor x T x (the speed at which it closes,
     #   the radial part of its relative velocity, plus the surface speed of a tool near either
     #   particle; the factor allows for contacts changing velocities within the step; the floor,
     #   for resting particles that a push sets moving). Resting particles, most of a pile, list
     #   little more than their touching neighbours (10 a particle in a settled pile against 16 with
-    #   a fixed skin of one radius), while fast pairs get wider skins than a fixed one gives them. The particle moving fastest (by own plus tool
-    #   speed) finds each pair in its hash grid query; where the slower one's narrower query cannot
-    #   see it, it enters the pair into the slower one's list too, so every list stays symmetric.
+    #   a fixed skin of one radius), while fast pairs get wider skins than a fixed one gives them.
+    #   The particle moving fastest (by own plus tool speed) finds each pair in its hash grid query;
+    #   where the slower one's narrower query cannot see it, it enters the pair into the slower one's
+    #   list too, so every list stays symmetric. The build cadence is fixed, so the host knows
+    #   which steps build (one captured CUDA graph for each kind of step).
     # - "auto": "adaptive" on CUDA; on the CPU the fixed skin, rebuilt only once some particle may
     #   move more than half the skin since the last build by the end of the coming step (its
     #   displacement so far plus the fastest particle's speed, doubled, times dt: no pair can then
@@ -107,6 +114,7 @@ class GranularConfig:
     neighbor_margin: float = 1.0
     adaptive_skin_floor: float = 0.25
     adaptive_speed_factor: float = 1.5
+    neighbor_steps: int = 1  # adaptive lists: physics steps per build
     max_neighbors: int = 48  # per particle and build; more are dropped and counted (lost_neighbors)
     neighbor_rebuild: str = "auto"  # "auto" | "always" | "adaptive"
     cuda_graph: bool = True  # capture each physics step in a CUDA graph on CUDA devices
@@ -242,6 +250,34 @@ def _sort_extra_slots(neighbors: wp.array(dtype=wp.int32), extra_count: wp.array
             neighbors[(max_neighbors + b + 1) * n + i] = neighbors[(max_neighbors + b) * n + i]
             b -= 1
         neighbors[(max_neighbors + b + 1) * n + i] = value
+
+
+@wp.kernel
+def _unlisted_contacts(grid: wp.uint64, x: wp.array(dtype=wp.vec3), groups: wp.array(dtype=wp.int32),
+                       interaction_dist: float, neighbors: wp.array(dtype=wp.int32),
+                       neighbor_count: wp.array(dtype=wp.int32), extra_count: wp.array(dtype=wp.int32),
+                       max_neighbors: int, extra_slots: int, result: wp.array(dtype=wp.int32)):
+    """Pairs (i < j) within the interaction distance now that i's current list does not hold: contacts
+    the solver cannot see until the next build (a diagnostic; the lists' skins should make it 0)."""
+    i = wp.tid()
+    n = neighbor_count.shape[0]
+    xi = x[i]
+    own = neighbor_count[i]
+    listed = own + wp.min(extra_count[i], extra_slots)
+    query = wp.hash_grid_query(grid, xi, interaction_dist, groups[i])
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j <= i or wp.length(xi - x[j]) >= interaction_dist:
+            continue
+        found = int(0)
+        for k in range(listed):
+            slot = k
+            if k >= own:
+                slot = max_neighbors + k - own
+            if neighbors[slot * n + i] == j:
+                found = 1
+        if found == 0:
+            wp.atomic_add(result, 0, 1)
 
 
 @wp.kernel
@@ -565,6 +601,8 @@ class GranularSolver:
         self.counts_prev = wp.zeros(n, dtype=wp.int32, device=dev)
         if config.neighbor_rebuild not in ("auto", "always", "adaptive"):
             raise ValueError(f"neighbor_rebuild must be 'auto', 'always' or 'adaptive', got {config.neighbor_rebuild!r}")
+        if int(config.neighbor_steps) != config.neighbor_steps or config.neighbor_steps < 1:
+            raise ValueError(f"neighbor_steps must be an integer >= 1, got {config.neighbor_steps!r}")
         self.adaptive_lists = config.neighbor_rebuild == "adaptive" or (
             config.neighbor_rebuild == "auto" and self.device.is_cuda)
         # adaptive lists: slots for the pairs that faster partners enter (a few per particle at most)
@@ -579,16 +617,21 @@ class GranularSolver:
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
-        self._graph = None  # the captured physics step (CUDA); rebuilt when buffers are replaced
-        self._graph_dt = None
+        # the captured physics steps (CUDA), by (dt, whether the step builds neighbour lists); made
+        # anew when buffers are replaced
+        self._graphs: dict = {}
         self._recorded = None  # the recorded launches of a step; rebuilt when buffers are replaced
         self._recorded_dt = None
         self._displacement = wp.zeros(2, dtype=float, device=dev)
         self._lists_valid = False
+        self._steps_on_lists = 0  # physics steps run on the current neighbour lists
+        self._list_span = 1  # steps the current lists' skins were sized for
+        self._listed_tool_speed = np.zeros(num_envs)  # the tools' speeds when they were built
         self.neighbor_builds = 0
         self.groups = wp.array(np.repeat(np.arange(num_envs, dtype=np.int32), self.n_per_env), device=dev)
-        dim = config.hash_grid_dim or (128 if self.device.is_cuda else 64)
-        self.grid = wp.HashGrid(dim, dim, dim, device=dev)
+        self._grid_dim = config.hash_grid_dim or (128 if self.device.is_cuda else 64)
+        self.grid = wp.HashGrid(*(self._grid_dim,) * 3, device=dev)
+        self._check_grid = None  # unlisted_contacts()' own grid, made when first needed
 
         # per-environment material and gravity (host copies are the truth; devices get uploads)
         self.density = np.full(num_envs, 1500.0)
@@ -700,7 +743,7 @@ class GranularSolver:
             origin[e] = tool.origin
             voxel[e] = tool.voxel
             active[e] = 1
-        self._graph = self._recorded = None  # new buffers: the recorded step would use the old ones
+        self._graphs, self._recorded = {}, None  # new buffers: the recorded steps would use the old ones
         self.s_dims = tuple(int(d) for d in dims)
         self.sdf = wp.array(values.ravel(), dtype=float, device=self.device)
         self.s_origin = wp.array(origin, dtype=wp.vec3, device=self.device)
@@ -758,18 +801,45 @@ class GranularSolver:
         if tool_poses is not None:  # one host -> device copy into fixed buffers (graph-safe)
             self._pack_tool_inputs(dt, tool_poses)
             wp.copy(self._tool_inputs, self._tool_inputs_host)
-        if not self._counts_valid:
-            self._count_contacts(dt)
-        if self._use_graph(dt):
-            if self._graph is None or self._graph_dt != dt:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    self._device_step(dt)
-                self._graph, self._graph_dt = capture.graph, dt
-            wp.capture_launch(self._graph)
-        else:
-            self._device_step(dt)
+        self.advance(dt)
         wrench = self._tool_wrench.numpy().astype(np.float64) / dt
         return wrench[:self.num_envs], wrench[self.num_envs:]
+
+    def advance(self, dt: float) -> None:
+        """One physics step with the tool inputs of the last step() and nothing read back: what step()
+        launches (benchmarks time the device's own rate with it)."""
+        if not self._counts_valid:
+            self._count_contacts(dt)
+        span = self._build_span(dt)
+        if self._use_graph(dt):
+            graph = self._graphs.get((dt, span))
+            if graph is None:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    self._device_step(dt, span)
+                graph = self._graphs[(dt, span)] = capture.graph
+            wp.capture_launch(graph)
+        else:
+            self._device_step(dt, span)
+        if span:
+            self._lists_built(span)
+        self._steps_on_lists += 1
+
+    def unlisted_contacts(self) -> int:
+        """Particle pairs in contact reach (touching or within the cohesion range) in the current state
+        that the current neighbour lists miss: what the next substep would not see. A check of the
+        lists' skins (it builds a hash grid of its own), for tests and benchmarks."""
+        cfg = self.config
+        if not self._lists_valid:
+            return 0
+        interaction = 2.0 * cfg.radius + cfg.cohesion_range * cfg.radius
+        if self._check_grid is None:
+            self._check_grid = wp.HashGrid(*(self._grid_dim,) * 3, device=self.device)
+        self._check_grid.build(self.x, interaction, groups=self.groups if self.num_envs > 1 else None)
+        result = wp.zeros(1, dtype=wp.int32, device=self.device)
+        wp.launch(_unlisted_contacts, self.num_envs * self.n_per_env,
+                  [self._check_grid.id, self.x, self.groups, interaction, self.neighbors, self.neighbor_count,
+                   self.extra_count, cfg.max_neighbors, self.extra_slots, result], device=self.device)
+        return int(result.numpy()[0])
 
     def lost_neighbors(self) -> int:
         """Pairs dropped from full neighbour lists since the solver was made (should stay 0)."""
@@ -777,8 +847,8 @@ class GranularSolver:
 
     def _use_graph(self, dt: float) -> bool:
         """CUDA graph capture of a whole physics step: one launch instead of ~60 (small environments
-        are launch-bound). On CUDA the neighbour lists rebuild every step, so nothing inside needs
-        a host decision."""
+        are launch-bound). Whether a step builds neighbour lists is decided on the host before it
+        (on CUDA by the fixed cadence), so nothing inside a step needs a host decision."""
         return self.device.is_cuda and self.config.cuda_graph
 
     def _contact_args(self, h: float, counts_prev, counts) -> list:
@@ -795,20 +865,22 @@ class GranularSolver:
         """New state: count contacts before the first solve, so that it averages like the others
         (with no counts, every contact would apply in full and the pile would jolt)."""
         cfg = self.config
-        self._update_neighbor_lists(2.0 * cfg.radius + cfg.cohesion_range * cfg.radius, dt)
+        span = self._build_span(dt, force=True)
+        self._build_lists(dt, span)
+        self._lists_built(span)
         # into the buffer the first solve reads (the counts do not depend on what they overwrite;
         # the corrections, which do, are discarded)
         args = self._contact_args(dt / cfg.substeps, self.counts_prev, self.counts_prev)
         wp.launch(_particle_contacts, self.num_envs * self.n_per_env, args, device=self.device)
         self._counts_valid = True
 
-    def _device_step(self, dt: float) -> None:
+    def _device_step(self, dt: float, span: int) -> None:
         """Everything one physics step does on the device (no host reads: capturable). The ~60
         kernel launches of a step are recorded once with their packed arguments and replayed: packing
         arguments costs about 0.1 ms per launch in Python, more than the kernels of a small pile."""
-        cfg = self.config
         self._tool_wrench.zero_()
-        self._update_neighbor_lists(2.0 * cfg.radius + cfg.cohesion_range * cfg.radius, dt)
+        if span:
+            self._build_lists(dt, span)
         if self._recorded is None or self._recorded_dt != dt:
             self._recorded = self._record_step(dt)
             self._recorded_dt = dt
@@ -851,25 +923,54 @@ class GranularSolver:
         self._end_counts = (counts, counts_prev)
         return launches
 
-    def _update_neighbor_lists(self, interaction_dist: float, dt: float) -> None:
+    def _build_span(self, dt: float, force: bool = False) -> int:
+        """Decided on the host before each step: 0 if the step keeps the current neighbour lists, else
+        the number of steps the lists it builds must serve (their skins are sized for that).
+
+        Adaptive lists serve neighbor_steps steps, with two guards on the tools, whose speeds the host
+        knows: lists serve one step only while a tool is fast enough that its part of the skins over
+        more steps would exceed the fixed skin (neighbor_margin radii; wider skins hold many more
+        pairs), and they are rebuilt early once a tool is more than a quarter faster than at the
+        build (its part of the skins was sized for the speed then)."""
         cfg = self.config
-        skin = cfg.neighbor_margin * cfg.radius
-        n = self.num_envs * self.n_per_env
+        if not self.adaptive_lists:
+            return 1 if force or self._fixed_lists_due(dt) else 0
+        tool_speed = self._tool_input_views["tool_speed"][:, 0]
+        if (not force and self._lists_valid and self._steps_on_lists < self._list_span
+                and np.all(tool_speed <= 1.25 * self._listed_tool_speed + 1e-3)):
+            return 0
+        span = cfg.neighbor_steps
+        if cfg.adaptive_speed_factor * span * dt * tool_speed.max() > cfg.neighbor_margin * cfg.radius:
+            span = 1
+        self._listed_tool_speed = tool_speed.copy()
+        return span
+
+    def _fixed_lists_due(self, dt: float) -> bool:
+        cfg = self.config
+        if not self._lists_valid or cfg.neighbor_rebuild == "always":
+            return True
+        # "auto" with the fixed skin: only once a pair may have closed half the skin by the step's end
+        self._displacement.zero_()
+        wp.launch(_max_displacement, self.num_envs * self.n_per_env,
+                  [self.x, self.x_listed, self.v, self._displacement], device=self.device)
+        moved, fastest = self._displacement.numpy()
+        return moved + 2.0 * fastest * dt >= 0.5 * cfg.neighbor_margin * cfg.radius
+
+    def _build_lists(self, dt: float, span: int) -> None:
+        """The device work of a list build (capturable); _lists_built() does the host's bookkeeping."""
+        cfg = self.config
+        interaction_dist = 2.0 * cfg.radius + cfg.cohesion_range * cfg.radius
         if self.adaptive_lists:
             self._build_neighbor_lists(interaction_dist + cfg.adaptive_skin_floor * cfg.radius,
-                                       cfg.adaptive_speed_factor * dt)
-            self.neighbor_builds += 1
-            return
-        if cfg.neighbor_rebuild == "auto" and self._lists_valid:
-            self._displacement.zero_()
-            wp.launch(_max_displacement, n, [self.x, self.x_listed, self.v, self._displacement],
-                      device=self.device)
-            moved, fastest = self._displacement.numpy()
-            if moved + 2.0 * fastest * dt < 0.5 * skin:
-                return
-        self._build_neighbor_lists(interaction_dist + skin, 0.0)
-        wp.copy(self.x_listed, self.x)
+                                       cfg.adaptive_speed_factor * span * dt)
+        else:
+            self._build_neighbor_lists(interaction_dist + cfg.neighbor_margin * cfg.radius, 0.0)
+            wp.copy(self.x_listed, self.x)
+
+    def _lists_built(self, span: int) -> None:
         self._lists_valid = True
+        self._list_span = span
+        self._steps_on_lists = 0
         self.neighbor_builds += 1
 
     def _build_neighbor_lists(self, base: float, speed_dt: float) -> None:
@@ -885,7 +986,7 @@ class GranularSolver:
             self.extra_count.zero_()
         # one environment needs no groups: a grouped query binary-searches its group in each of the
         # 27 cells it visits (1.13x on a 3000-particle step here, the same neighbours in the same order)
-        self.grid.build(self.x, base, groups=self.groups if self.num_envs > 1 else None)
+        self.grid.build(self.x, base * cfg.hash_cell_ratio, groups=self.groups if self.num_envs > 1 else None)
         wp.launch(_build_neighbors, n, [self.grid.id, self.x, self.v, self.groups, base, speed_dt, self.tool_part,
                                         self.approach, self.query_radius, cfg.max_neighbors, self.extra_slots,
                                         self.neighbors, self.neighbor_count, self.extra_count,
