@@ -109,10 +109,20 @@ def latency(preset: str, space: dict, act_dim: int, device: torch.device, varian
         carry, action, _ = policy.policy(carry, obs, 'eval')   # returns numpy: includes the sync
         times.append(time.perf_counter() - t0)
     ms = np.array(times) * 1e3
-    return {'median_ms': round(float(np.median(ms)), 3), 'p90_ms': round(float(np.percentile(ms, 90)), 3),
-            'mean_ms': round(float(ms.mean()), 3), 'steps': steps,
-            'inference_params': policy.parameter_counts()['inference'],
-            'warmup_s': round(warm_s, 1)}
+    result = {'median_ms': round(float(np.median(ms)), 3), 'p90_ms': round(float(np.percentile(ms, 90)), 3),
+              'mean_ms': round(float(ms.mean()), 3), 'steps': steps,
+              'inference_params': policy.parameter_counts()['inference'],
+              'warmup_s': round(warm_s, 1)}
+    if variant == 'eager':
+        # the arithmetic of one step (torch's FLOP counter sees float ops only, so the float model):
+        # what a device must sustain to meet a latency target
+        from torch.utils.flop_counter import FlopCounterMode  # noqa: PLC0415
+        with FlopCounterMode(display=False) as counter:
+            policy.policy(carry, obs, 'eval')
+        flops = counter.get_total_flops()
+        result['gflop_per_step'] = round(flops / 1e9, 3)
+        result['achieved_gflop_per_s'] = round(flops / 1e6 / float(np.median(ms)), 1)
+    return result
 
 
 def throughput(preset: str, device: torch.device, variant: str, seconds: float, envs: int,
