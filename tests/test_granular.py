@@ -10,7 +10,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-import warp as wp
 from conftest import private_regolith_cache
 
 from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry
@@ -346,8 +345,8 @@ def test_same_inputs_same_trajectory_on_cpu(lists):
     np.testing.assert_array_equal(run(), run())
 
 
-def test_hash_grid_size_changes_nothing_but_speed():
-    """A smaller (periodic) hash grid lets distant points share cells: more candidates, which the
+def test_cell_grid_size_changes_nothing_but_speed():
+    """A smaller (periodic) cell grid lets distant points share cells: more candidates, which the
     distance test drops, so the same contacts in the same order. Here two groups 0.82 m apart, one
     period of a 64-cell grid of 12.8 mm cells, fall onto the same cells."""
     def run(dim):
@@ -385,10 +384,8 @@ def test_environments_do_not_interact(lists):
 
     beside = first_env(overlapping)
     np.testing.assert_array_equal(beside, first_env(positions + np.array([0.0, 0.3, 0.0])))
-    if wp.get_device().is_cpu:
-        # alone, the grid is built without groups; on the CPU it lists the same neighbours in the same
-        # order (on CUDA the order differs, and this explosive start amplifies rounding to centimetres)
-        np.testing.assert_allclose(beside, first_env(), atol=1e-6)
+    # environments have cells of their own: alone, it lists the same neighbours in the same order
+    np.testing.assert_array_equal(beside, first_env())
 
 
 def test_adaptive_lists_hold_every_pair_their_skins_need():

@@ -5,11 +5,11 @@ section; substepping after Macklin et al. 2019, "Small Steps in Physics Simulati
 
 Each physics step is split into `substeps`. Per substep of length h:
   1. predict:      v += g h;  x_prev = x;  x += v h   (displacement clamped to keep contacts resolvable)
-  2. neighbours:   (once per physics step, before its substeps) lists of the pairs within the
-                   interaction distance plus a skin for the step's motion, fixed or per pair
-                   (GranularConfig.neighbor_rebuild), from one hash grid over all environments, grouped
-                   by environment so that environments never interact although they overlap in space
-                   (one launch for all environments)
+  2. neighbours:   (before a step's substeps, every step or every few) lists of the pairs within
+                   the interaction distance plus a skin for the motion until the next build, fixed or
+                   per pair (GranularConfig.neighbor_rebuild), from one cell grid over all
+                   environments, keyed by environment so that environments never interact although
+                   they overlap in space (one launch for all environments)
   3. `iterations` x
        particle-particle contacts, Jacobi: each particle gathers the corrections of all its
          contacts (non-penetration, static/kinetic friction at position level, cohesion), scaled
@@ -75,13 +75,14 @@ class GranularConfig:
     sleep_threshold: float = 0.4
     max_speed: float = 4.0  # m/s, and never more than 0.9 r per substep
     shape_restitution: float = 0.0  # position-based contacts: perfectly inelastic
-    # Cells per axis of the (periodic) hash grid; 0: 128 on CUDA, 64 on CPU. Every build clears all
-    # dim^3 cells: 16 MB at 128, about 2 ms on this project's CPU, more than the kernels of a few
-    # thousand particles (64: 1.10-1.15x faster steps at 3k-20k particles, the same trajectory: a
-    # cell shared by distant points only adds candidates that the distance test drops).
+    # Cells per axis of each environment's (periodic) cell grid; 0: 128 on CUDA, 64 on CPU, halved
+    # while all environments' cells would exceed 2^24 (64 for 16 environments). Every build clears
+    # the ends of all cells, 4 bytes each: more than the kernels of a few thousand particles on a CPU
+    # at 128 (64 there: 1.10-1.15x faster steps at 3k-20k particles, the same trajectory: a cell
+    # shared by distant points only adds candidates that the distance test drops).
     hash_grid_dim: int = 0
-    # Hash grid cell width over the lists' base radius: with 1 a query visits 27 cells holding about
-    # 6 times the candidates its sphere does; smaller cells visit more cells for fewer candidates.
+    # Cell width over the lists' base radius: with 1 a query visits 27 cells holding about 6 times
+    # the candidates its sphere does; smaller cells visit more cells for fewer candidates.
     hash_cell_ratio: float = 1.0
     # Shock propagation (1/m): in the particle-particle solve the lower particle of a pair counts as
     # exp(shock_propagation * dz) times heavier, so stacks stop compressing like a soft fluid under
@@ -174,14 +175,70 @@ def _approach_speeds(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), n_p
     query_radius[i] = base + 2.0 * speed_dt * a
 
 
+# Cell grid: the particles sorted by (environment, cell), with their positions in that order. Cells
+# are cubes of a given width on a periodic lattice of dim^3 cells per environment; cell_start/end
+# delimit each cell's run of the sorted order. Environments never share a cell, so a query needs no
+# group filter (Warp's grouped hash grid binary-searches each of the 27 cells it visits), and a
+# candidate's position is read from the sorted copy (a cell's particles lie side by side) before
+# its index is.
+@wp.func
+def _cell_coord(value: float, inv_width: float):
+    return int(wp.floor(wp.clamp(value * inv_width, -1.0e9, 1.0e9)))  # clamped: no overflow
+
+
+@wp.func
+def _cell_index(env: int, cx: int, cy: int, cz: int, dim: int):
+    x = cx % dim
+    y = cy % dim
+    z = cz % dim
+    if x < 0:
+        x += dim
+    if y < 0:
+        y += dim
+    if z < 0:
+        z += dim
+    return ((env * dim + z) * dim + y) * dim + x
+
+
 @wp.kernel
-def _build_neighbors(grid: wp.uint64, x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
-                     groups: wp.array(dtype=wp.int32), base: float, speed_dt: float,
+def _cell_keys(x: wp.array(dtype=wp.vec3), n_per_env: int, inv_width: float, dim: int,
+               keys: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    p = x[i]
+    keys[i] = _cell_index(i // n_per_env, _cell_coord(p[0], inv_width), _cell_coord(p[1], inv_width),
+                          _cell_coord(p[2], inv_width), dim)
+    ids[i] = i
+
+
+@wp.kernel
+def _cell_ranges(keys: wp.array(dtype=wp.int32), ids: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3),
+                 count: int, cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32),
+                 sorted_x: wp.array(dtype=wp.vec3)):
+    """After the sort: the first and one-past-last sorted index of each occupied cell (cell_end was
+    zeroed, so an empty cell's range is empty whatever its stale start), and the sorted positions."""
+    k = wp.tid()
+    key = keys[k]
+    if k == 0:
+        cell_start[key] = k
+    elif keys[k - 1] != key:
+        cell_start[key] = k
+    if k == count - 1:
+        cell_end[key] = k + 1
+    elif keys[k + 1] != key:
+        cell_end[key] = k + 1
+    sorted_x[k] = x[ids[k]]
+
+
+@wp.kernel
+def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dtype=wp.vec3),
+                     cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32), dim: int,
+                     inv_width: float, n_per_env: int,
+                     x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), base: float, speed_dt: float,
                      tool_part: wp.array(dtype=float), approach: wp.array(dtype=float),
                      query_radius: wp.array(dtype=float), max_neighbors: int, extra_slots: int,
                      neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
                      extra_count: wp.array(dtype=wp.int32), lost: wp.array(dtype=wp.int32)):
-    """Neighbour lists, once per physics step (Small Steps: detect once, solve every substep).
+    """Neighbour lists, once per build (Small Steps: detect once, solve every substep).
 
     Fixed skin (speed_dt == 0): pairs closer than base. Adaptive: pairs closer than
     base + speed_dt * (closing speed + tool parts), found by the faster particle's query (query_radius);
@@ -189,48 +246,63 @@ def _build_neighbors(grid: wp.uint64, x: wp.array(dtype=wp.vec3), v: wp.array(dt
     extra slots. Both threads of a pair evaluate the same expressions on the same stored values, so
     they agree on every decision. Slot k of particle i is neighbors[k * n + i]: the threads of a
     warp, consecutive particles, read one slot as one coalesced transaction; extra slot k is slot
-    max_neighbors + k."""
+    max_neighbors + k. Threads run in cell order (thread t: the t-th particle of the sorted order),
+    so neighbouring threads read the same cells. A list holds its pairs in the order of the cells
+    (z, y, x) and, within a cell, of the particles' indices."""
     tid = wp.tid()
-    i = wp.hash_grid_point_id(grid, tid)
+    i = sorted_ids[tid]
     n = neighbor_count.shape[0]
+    env = i // n_per_env
     xi = x[i]
     adaptive = speed_dt > 0.0
     qi = base
     if adaptive:
         qi = query_radius[i]
-    count = int(0)
-    query = wp.hash_grid_query(grid, xi, qi, groups[i])
-    j = int(0)
     qi2 = qi * qi
-    while wp.hash_grid_query_next(query, j):
-        if j == i:
-            continue
-        d2 = wp.length_sq(xi - x[j])
-        if d2 >= qi2:
-            continue
-        if adaptive:
-            # how fast the pair closes: moving apart or side by side it does not (a distance shrinks
-            # at most by its radial component of the relative velocity, for constant velocities)
-            rel = v[i] - v[j]
-            closing = wp.length(rel)
-            if d2 > 1.0e-18:
-                closing = wp.max(-wp.dot(rel, xi - x[j]) / wp.sqrt(d2), 0.0)
-            limit = base + speed_dt * (closing + (tool_part[i] + tool_part[j]))
-            if d2 >= limit * limit:
-                continue
-            if approach[j] < approach[i]:
-                qj = query_radius[j]
-                if d2 >= qj * qj:  # j's own query cannot see i: i enters the pair into j's list
-                    k = wp.atomic_add(extra_count, j, 1)
-                    if k < extra_slots:
-                        neighbors[(max_neighbors + k) * n + j] = i
+    count = int(0)
+    x0 = _cell_coord(xi[0] - qi, inv_width)
+    y0 = _cell_coord(xi[1] - qi, inv_width)
+    z0 = _cell_coord(xi[2] - qi, inv_width)
+    # at most one period per axis: a wrapped range would visit a cell twice
+    x1 = wp.min(_cell_coord(xi[0] + qi, inv_width), x0 + dim - 1)
+    y1 = wp.min(_cell_coord(xi[1] + qi, inv_width), y0 + dim - 1)
+    z1 = wp.min(_cell_coord(xi[2] + qi, inv_width), z0 + dim - 1)
+    for cz in range(z0, z1 + 1):
+        for cy in range(y0, y1 + 1):
+            for cx in range(x0, x1 + 1):
+                cell = _cell_index(env, cx, cy, cz, dim)
+                for s in range(cell_start[cell], cell_end[cell]):
+                    xj = sorted_x[s]
+                    d2 = wp.length_sq(xi - xj)
+                    if d2 >= qi2:
+                        continue
+                    j = sorted_ids[s]
+                    if j == i:
+                        continue
+                    if adaptive:
+                        # how fast the pair closes: moving apart or side by side it does not (a
+                        # distance shrinks at most by its radial component of the relative velocity,
+                        # for constant velocities)
+                        rel = v[i] - v[j]
+                        closing = wp.length(rel)
+                        if d2 > 1.0e-18:
+                            closing = wp.max(-wp.dot(rel, xi - xj) / wp.sqrt(d2), 0.0)
+                        limit = base + speed_dt * (closing + (tool_part[i] + tool_part[j]))
+                        if d2 >= limit * limit:
+                            continue
+                        if approach[j] < approach[i]:
+                            qj = query_radius[j]
+                            if d2 >= qj * qj:  # j's own query cannot see i: i enters the pair into j's list
+                                k = wp.atomic_add(extra_count, j, 1)
+                                if k < extra_slots:
+                                    neighbors[(max_neighbors + k) * n + j] = i
+                                else:
+                                    wp.atomic_add(lost, 0, 1)
+                    if count < max_neighbors:
+                        neighbors[count * n + i] = j
+                        count += 1
                     else:
                         wp.atomic_add(lost, 0, 1)
-        if count < max_neighbors:
-            neighbors[count * n + i] = j
-            count += 1
-        else:
-            wp.atomic_add(lost, 0, 1)
     neighbor_count[i] = count
 
 
@@ -253,31 +325,39 @@ def _sort_extra_slots(neighbors: wp.array(dtype=wp.int32), extra_count: wp.array
 
 
 @wp.kernel
-def _unlisted_contacts(grid: wp.uint64, x: wp.array(dtype=wp.vec3), groups: wp.array(dtype=wp.int32),
-                       interaction_dist: float, neighbors: wp.array(dtype=wp.int32),
-                       neighbor_count: wp.array(dtype=wp.int32), extra_count: wp.array(dtype=wp.int32),
-                       max_neighbors: int, extra_slots: int, result: wp.array(dtype=wp.int32)):
+def _unlisted_contacts(sorted_x: wp.array(dtype=wp.vec3), sorted_ids: wp.array(dtype=wp.int32),
+                       cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32), dim: int,
+                       inv_width: float, n_per_env: int, x: wp.array(dtype=wp.vec3), interaction_dist: float,
+                       neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
+                       extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
+                       result: wp.array(dtype=wp.int32)):
     """Pairs (i < j) within the interaction distance now that i's current list does not hold: contacts
-    the solver cannot see until the next build (a diagnostic; the lists' skins should make it 0)."""
+    the solver cannot see until the next build (a diagnostic; the lists' skins should make it 0). The
+    grid holds the current positions in cells of the interaction distance: 27 cells cover a query."""
     i = wp.tid()
     n = neighbor_count.shape[0]
+    env = i // n_per_env
     xi = x[i]
     own = neighbor_count[i]
     listed = own + wp.min(extra_count[i], extra_slots)
-    query = wp.hash_grid_query(grid, xi, interaction_dist, groups[i])
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
-        if j <= i or wp.length(xi - x[j]) >= interaction_dist:
-            continue
-        found = int(0)
-        for k in range(listed):
-            slot = k
-            if k >= own:
-                slot = max_neighbors + k - own
-            if neighbors[slot * n + i] == j:
-                found = 1
-        if found == 0:
-            wp.atomic_add(result, 0, 1)
+    c = wp.vec3i(_cell_coord(xi[0], inv_width), _cell_coord(xi[1], inv_width), _cell_coord(xi[2], inv_width))
+    for cz in range(c[2] - 1, c[2] + 2):
+        for cy in range(c[1] - 1, c[1] + 2):
+            for cx in range(c[0] - 1, c[0] + 2):
+                cell = _cell_index(env, cx, cy, cz, dim)
+                for s in range(cell_start[cell], cell_end[cell]):
+                    j = sorted_ids[s]
+                    if j <= i or wp.length(xi - sorted_x[s]) >= interaction_dist:
+                        continue
+                    found = int(0)
+                    for k in range(listed):
+                        slot = k
+                        if k >= own:
+                            slot = max_neighbors + k - own
+                        if neighbors[slot * n + i] == j:
+                            found = 1
+                    if found == 0:
+                        wp.atomic_add(result, 0, 1)
 
 
 @wp.kernel
@@ -573,6 +653,42 @@ class Pedestal:
     half_extents: tuple = (0.12, 0.12, 0.075)
 
 
+class _CellGrid:
+    """The particles sorted by (environment, cell) on a periodic lattice of dim^3 cells per
+    environment (see _cell_keys); rebuilt for a cell width by build() (capturable)."""
+
+    MAX_CELLS = 1 << 24  # all environments' cells together: 2 x 64 MB of ranges at most
+
+    def __init__(self, num_envs: int, n_per_env: int, dim: int, device):
+        while num_envs * dim ** 3 > self.MAX_CELLS and dim > 8:
+            dim //= 2
+        self.dim, self.n_per_env, self.device = dim, n_per_env, device
+        n = num_envs * n_per_env
+        cells = num_envs * dim ** 3
+        self.key_bits = max(1, int(cells - 1).bit_length())
+        self.keys = wp.zeros(2 * n, dtype=wp.int32, device=device)  # radix sort needs twice the count
+        self.sorted_ids = wp.zeros(2 * n, dtype=wp.int32, device=device)
+        self.sorted_x = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.cell_start = wp.zeros(cells, dtype=wp.int32, device=device)
+        self.cell_end = wp.zeros(cells, dtype=wp.int32, device=device)
+        self.inv_width = 1.0
+
+    def build(self, x: wp.array, width: float) -> None:
+        n = x.shape[0]
+        self.inv_width = 1.0 / width
+        wp.launch(_cell_keys, n, [x, self.n_per_env, self.inv_width, self.dim, self.keys, self.sorted_ids],
+                  device=self.device)
+        wp.utils.radix_sort_pairs(self.keys, self.sorted_ids, n, end_bit=self.key_bits)
+        self.cell_end.zero_()
+        wp.launch(_cell_ranges, n, [self.keys, self.sorted_ids, x, n, self.cell_start, self.cell_end,
+                                    self.sorted_x], device=self.device)
+
+    def query_args(self) -> list:
+        """What a kernel's traversal needs: sorted ids and positions, cell ranges, dim, 1 / width."""
+        return [self.sorted_ids, self.sorted_x, self.cell_start, self.cell_end, self.dim, self.inv_width,
+                self.n_per_env]
+
+
 class GranularSolver:
     """Particles of `num_envs` environments, stepped together; CPU and CUDA with the same code."""
 
@@ -628,10 +744,8 @@ class GranularSolver:
         self._list_span = 1  # steps the current lists' skins were sized for
         self._listed_tool_speed = np.zeros(num_envs)  # the tools' speeds when they were built
         self.neighbor_builds = 0
-        self.groups = wp.array(np.repeat(np.arange(num_envs, dtype=np.int32), self.n_per_env), device=dev)
-        self._grid_dim = config.hash_grid_dim or (128 if self.device.is_cuda else 64)
-        self.grid = wp.HashGrid(*(self._grid_dim,) * 3, device=dev)
-        self._check_grid = None  # unlisted_contacts()' own grid, made when first needed
+        self.grid = _CellGrid(num_envs, self.n_per_env, config.hash_grid_dim or (128 if self.device.is_cuda else 64),
+                              dev)
 
         # per-environment material and gravity (host copies are the truth; devices get uploads)
         self.density = np.full(num_envs, 1500.0)
@@ -827,18 +941,19 @@ class GranularSolver:
     def unlisted_contacts(self) -> int:
         """Particle pairs in contact reach (touching or within the cohesion range) in the current state
         that the current neighbour lists miss: what the next substep would not see. A check of the
-        lists' skins (it builds a hash grid of its own), for tests and benchmarks."""
+        lists' skins by a query of their own, for tests and benchmarks."""
         cfg = self.config
         if not self._lists_valid:
             return 0
         interaction = 2.0 * cfg.radius + cfg.cohesion_range * cfg.radius
-        if self._check_grid is None:
-            self._check_grid = wp.HashGrid(*(self._grid_dim,) * 3, device=self.device)
-        self._check_grid.build(self.x, interaction, groups=self.groups if self.num_envs > 1 else None)
+        # the grid's contents matter only while lists are built: it can serve the check in between
+        self.grid.build(self.x, interaction)
+        g = self.grid
         result = wp.zeros(1, dtype=wp.int32, device=self.device)
         wp.launch(_unlisted_contacts, self.num_envs * self.n_per_env,
-                  [self._check_grid.id, self.x, self.groups, interaction, self.neighbors, self.neighbor_count,
-                   self.extra_count, cfg.max_neighbors, self.extra_slots, result], device=self.device)
+                  [g.sorted_x, g.sorted_ids, g.cell_start, g.cell_end, g.dim, g.inv_width, self.n_per_env, self.x,
+                   interaction, self.neighbors, self.neighbor_count, self.extra_count, cfg.max_neighbors,
+                   self.extra_slots, result], device=self.device)
         return int(result.numpy()[0])
 
     def lost_neighbors(self) -> int:
@@ -984,10 +1099,8 @@ class GranularSolver:
                                             self.tool_speed, near_tool, base, speed_dt, self.tool_part,
                                             self.approach, self.query_radius], device=self.device)
             self.extra_count.zero_()
-        # one environment needs no groups: a grouped query binary-searches its group in each of the
-        # 27 cells it visits (1.13x on a 3000-particle step here, the same neighbours in the same order)
-        self.grid.build(self.x, base * cfg.hash_cell_ratio, groups=self.groups if self.num_envs > 1 else None)
-        wp.launch(_build_neighbors, n, [self.grid.id, self.x, self.v, self.groups, base, speed_dt, self.tool_part,
+        self.grid.build(self.x, base * cfg.hash_cell_ratio)
+        wp.launch(_build_neighbors, n, [*self.grid.query_args(), self.x, self.v, base, speed_dt, self.tool_part,
                                         self.approach, self.query_radius, cfg.max_neighbors, self.extra_slots,
                                         self.neighbors, self.neighbor_count, self.extra_count,
                                         self._lost_neighbors], device=self.device)
