@@ -325,7 +325,7 @@ def _sort_extra_slots(neighbors: wp.array(dtype=wp.int32), extra_count: wp.array
 
 
 @wp.kernel
-def _unlisted_contacts(sorted_x: wp.array(dtype=wp.vec3), sorted_ids: wp.array(dtype=wp.int32),
+def _unlisted_contacts(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dtype=wp.vec3),
                        cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32), dim: int,
                        inv_width: float, n_per_env: int, x: wp.array(dtype=wp.vec3), interaction_dist: float,
                        neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
@@ -948,12 +948,10 @@ class GranularSolver:
         interaction = 2.0 * cfg.radius + cfg.cohesion_range * cfg.radius
         # the grid's contents matter only while lists are built: it can serve the check in between
         self.grid.build(self.x, interaction)
-        g = self.grid
         result = wp.zeros(1, dtype=wp.int32, device=self.device)
         wp.launch(_unlisted_contacts, self.num_envs * self.n_per_env,
-                  [g.sorted_x, g.sorted_ids, g.cell_start, g.cell_end, g.dim, g.inv_width, self.n_per_env, self.x,
-                   interaction, self.neighbors, self.neighbor_count, self.extra_count, cfg.max_neighbors,
-                   self.extra_slots, result], device=self.device)
+                  [*self.grid.query_args(), self.x, interaction, self.neighbors, self.neighbor_count,
+                   self.extra_count, cfg.max_neighbors, self.extra_slots, result], device=self.device)
         return int(result.numpy()[0])
 
     def lost_neighbors(self) -> int:
