@@ -173,7 +173,7 @@ def main() -> None:
     parser.add_argument("--neighbor-steps", type=int, nargs="*", default=[GranularConfig.neighbor_steps],
                         help="adaptive lists: physics steps per list build")
     parser.add_argument("--cell-ratio", type=float, nargs="*", default=[GranularConfig.hash_cell_ratio],
-                        help="hash grid cell width / list radius")
+                        help="cell grid width / list radius")
     parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")
     parser.add_argument("--exact-math", action="store_true",

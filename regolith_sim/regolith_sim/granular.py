@@ -102,7 +102,7 @@ class GranularConfig:
     #   for resting particles that a push sets moving). Resting particles, most of a pile, list
     #   little more than their touching neighbours (10 a particle in a settled pile against 16 with
     #   a fixed skin of one radius), while fast pairs get wider skins than a fixed one gives them.
-    #   The particle moving fastest (by own plus tool speed) finds each pair in its hash grid query;
+    #   The particle moving fastest (by own plus tool speed) finds each pair in its cell grid query;
     #   where the slower one's narrower query cannot see it, it enters the pair into the slower one's
     #   list too, so every list stays symmetric. The build cadence is fixed, so the host knows
     #   which steps build (one captured CUDA graph for each kind of step).
