@@ -104,8 +104,9 @@ class GranularConfig:
     #   a fixed skin of one radius), while fast pairs get wider skins than a fixed one gives them.
     #   The particle moving fastest (by own plus tool speed) finds each pair in its cell grid query;
     #   where the slower one's narrower query cannot see it, it enters the pair into the slower one's
-    #   list too, so every list stays symmetric. The build cadence is fixed, so the host knows
-    #   which steps build (one captured CUDA graph for each kind of step).
+    #   list too, so every list stays symmetric. The host decides which steps build from the
+    #   cadence and the tool speeds it sends, reading nothing back (one captured CUDA graph for
+    #   each kind of step).
     # - "auto": "adaptive" on CUDA; on the CPU the fixed skin, rebuilt only once some particle may
     #   move more than half the skin since the last build by the end of the coming step (its
     #   displacement so far plus the fastest particle's speed, doubled, times dt: no pair can then
