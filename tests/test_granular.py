@@ -484,6 +484,9 @@ def test_two_step_lists_are_rebuilt_when_a_tool_speeds_up(second_speed, builds):
         p = np.array([0.5, -0.1, 0.3])
         solver.step(DT, [(p, np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, speed, 0.0]), np.zeros(3), p)])
     assert solver.neighbor_builds == builds
+    solver.set_tools([geometry])  # a new tool: the lists' skins knew the old one's reach
+    solver.step(DT, [(p, np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, second_speed, 0.0]), np.zeros(3), p)])
+    assert solver.neighbor_builds == builds + 1
 
 
 def test_unlisted_contacts_are_detected():

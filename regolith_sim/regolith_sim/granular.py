@@ -859,6 +859,8 @@ class GranularSolver:
             voxel[e] = tool.voxel
             active[e] = 1
         self._graphs, self._recorded = {}, None  # new buffers: the recorded steps would use the old ones
+        if self.adaptive_lists:
+            self._lists_valid = False  # their skins were sized for the old tools' reach
         self.s_dims = tuple(int(d) for d in dims)
         self.sdf = wp.array(values.ravel(), dtype=float, device=self.device)
         self.s_origin = wp.array(origin, dtype=wp.vec3, device=self.device)
