@@ -57,11 +57,11 @@ def plate_tool(voxel=0.002) -> ToolGeometry:
 
 def make_solver(device: str, envs: int, particles: int, substeps: int, iterations: int, graph: bool,
                 margin: float = GranularConfig.neighbor_margin, lists: str = "auto", scene: str = "collapse",
-                list_steps: int = GranularConfig.neighbor_steps, cell_ratio: float = GranularConfig.hash_cell_ratio):
+                list_steps: int = GranularConfig.neighbor_steps, cell_ratio: float = GranularConfig.grid_cell_ratio):
     """The benchmark scene; returns (solver, poses(k) -> the tool poses of step k)."""
     config = GranularConfig(particles_per_env=particles, substeps=substeps, iterations=iterations,
                             cuda_graph=graph, neighbor_rebuild=lists, neighbor_margin=margin,
-                            neighbor_steps=list_steps, hash_cell_ratio=cell_ratio)
+                            neighbor_steps=list_steps, grid_cell_ratio=cell_ratio)
     terrain = TerrainGrid(origin=np.array([-0.3, -0.6]), cell=0.005, heights=np.full((241, 281), -0.15, np.float32))
     solver = GranularSolver(config, envs, [terrain] * envs, device=device)
     solver.set_material(1500.0, 0.9, 0.1)
@@ -122,7 +122,7 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
         unlisted += solver.unlisted_contacts()
     return {"device": device, "scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": "adaptive" if solver.adaptive_lists else solver.config.neighbor_rebuild,
-            "neighbor_margin": margin, "neighbor_steps": solver.config.neighbor_steps, "hash_cell_ratio": cell_ratio,
+            "neighbor_margin": margin, "neighbor_steps": solver.config.neighbor_steps, "grid_cell_ratio": cell_ratio,
             "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
             "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
             "unlisted_contacts": unlisted, "unlisted_checked_steps": warmup + 10,
@@ -172,7 +172,7 @@ def main() -> None:
                         help="neighbour lists (GranularConfig.neighbor_rebuild; auto: adaptive on CUDA)")
     parser.add_argument("--neighbor-steps", type=int, nargs="*", default=[GranularConfig.neighbor_steps],
                         help="adaptive lists: physics steps per list build")
-    parser.add_argument("--cell-ratio", type=float, nargs="*", default=[GranularConfig.hash_cell_ratio],
+    parser.add_argument("--cell-ratio", type=float, nargs="*", default=[GranularConfig.grid_cell_ratio],
                         help="cell grid width / list radius")
     parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")

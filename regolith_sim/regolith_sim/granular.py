@@ -83,7 +83,7 @@ class GranularConfig:
     hash_grid_dim: int = 0
     # Cell width over the lists' base radius: with 1 a query visits 27 cells holding about 6 times
     # the candidates its sphere does; smaller cells visit more cells for fewer candidates.
-    hash_cell_ratio: float = 1.0
+    grid_cell_ratio: float = 1.0
     # Shock propagation (1/m): in the particle-particle solve the lower particle of a pair counts as
     # exp(shock_propagation * dz) times heavier, so stacks stop compressing like a soft fluid under
     # Jacobi iterations. It breaks the transmission of weight through stacks (a scoop would feel only
@@ -734,8 +734,8 @@ class GranularSolver:
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
-        # the captured physics steps (CUDA), by (dt, whether the step builds neighbour lists); made
-        # anew when buffers are replaced
+        # the captured physics steps (CUDA), by (dt, the steps its list build serves, 0: no build);
+        # made anew when buffers are replaced
         self._graphs: dict = {}
         self._recorded = None  # the recorded launches of a step; rebuilt when buffers are replaced
         self._recorded_dt = None
@@ -948,7 +948,7 @@ class GranularSolver:
         cfg = self.config
         if not self._lists_valid:
             return 0
-        interaction = 2.0 * cfg.radius + cfg.cohesion_range * cfg.radius
+        interaction = self._interaction_dist
         # the grid's contents matter only while lists are built: it can serve the check in between
         self.grid.build(self.x, interaction)
         result = wp.zeros(1, dtype=wp.int32, device=self.device)
@@ -957,6 +957,11 @@ class GranularSolver:
                    self.extra_count, cfg.max_neighbors, self.extra_slots, result], device=self.device)
         return int(result.numpy()[0])
 
+    @property
+    def _interaction_dist(self) -> float:
+        """Centre distance within which two particles interact: contact plus the cohesion range."""
+        return 2.0 * self.config.radius + self.config.cohesion_range * self.config.radius
+
     def lost_neighbors(self) -> int:
         """Pairs dropped from full neighbour lists since the solver was made (should stay 0)."""
         return int(self._lost_neighbors.numpy()[0])
@@ -964,7 +969,7 @@ class GranularSolver:
     def _use_graph(self, dt: float) -> bool:
         """CUDA graph capture of a whole physics step: one launch instead of ~60 (small environments
         are launch-bound). Whether a step builds neighbour lists is decided on the host before it
-        (on CUDA by the fixed cadence), so nothing inside a step needs a host decision."""
+        (_build_span), so nothing inside a step needs a host decision."""
         return self.device.is_cuda and self.config.cuda_graph
 
     def _contact_args(self, h: float, counts_prev, counts) -> list:
@@ -1058,7 +1063,6 @@ class GranularSolver:
         span = cfg.neighbor_steps
         if cfg.adaptive_speed_factor * span * dt * tool_speed.max() > cfg.neighbor_margin * cfg.radius:
             span = 1
-        self._listed_tool_speed = tool_speed.copy()
         return span
 
     def _fixed_lists_due(self, dt: float) -> bool:
@@ -1075,7 +1079,7 @@ class GranularSolver:
     def _build_lists(self, dt: float, span: int) -> None:
         """The device work of a list build (capturable); _lists_built() does the host's bookkeeping."""
         cfg = self.config
-        interaction_dist = 2.0 * cfg.radius + cfg.cohesion_range * cfg.radius
+        interaction_dist = self._interaction_dist
         if self.adaptive_lists:
             self._build_neighbor_lists(interaction_dist + cfg.adaptive_skin_floor * cfg.radius,
                                        cfg.adaptive_speed_factor * span * dt)
@@ -1084,6 +1088,7 @@ class GranularSolver:
             wp.copy(self.x_listed, self.x)
 
     def _lists_built(self, span: int) -> None:
+        self._listed_tool_speed = self._tool_input_views["tool_speed"][:, 0].copy()
         self._lists_valid = True
         self._list_span = span
         self._steps_on_lists = 0
@@ -1100,7 +1105,7 @@ class GranularSolver:
                                             self.tool_speed, near_tool, base, speed_dt, self.tool_part,
                                             self.approach, self.query_radius], device=self.device)
             self.extra_count.zero_()
-        self.grid.build(self.x, base * cfg.hash_cell_ratio)
+        self.grid.build(self.x, base * cfg.grid_cell_ratio)
         wp.launch(_build_neighbors, n, [*self.grid.query_args(), self.x, self.v, base, speed_dt, self.tool_part,
                                         self.approach, self.query_radius, cfg.max_neighbors, self.extra_slots,
                                         self.neighbors, self.neighbor_count, self.extra_count,
