@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# Stages what the GPU machine lacks for this project's Warp benchmarks in two calls, where
+# ../shared/device/stage-wheels.sh needs three or more for warp alone (its wheel is 149 MB and one
+# call carries 64 MiB).
+#
+#   scripts/stage_device.sh                      # warp-lang only (bench_granular, the renderer)
+#   scripts/stage_device.sh mujoco==4.0.1 ...    # plus these wheels, unpacked beside it
+#
+# How it fits:
+# - warp-lang is repacked without warp-clang.so (69 MB, Warp's CPU kernel compiler: CUDA kernels
+#   compile with the NVRTC inside warp.so), its examples and its tests, as one tar.xz (about 76 MiB)
+#   cut in two halves, .stage/c1 and .stage/c2. On the GPU machine, kernels on device "cpu" cannot
+#   compile: everything must run on cuda.
+# - The project's Warp modules are compiled here ahead of time for sm_90 (H100 and H200), cubin and
+#   PTX, into .stage/kernels (about 1 MiB, Warp's kernel-cache layout), so the first process there
+#   loads them instead of compiling. A module whose source changes afterwards compiles there as usual.
+#
+# Then, on ONE warm machine (it goes back about 30 s after a call ends; a fresh one starts bare):
+#   call 1: carry [".stage/c1"]
+#           command: mkdir -p /tmp/parts && cp .stage/c1/* /tmp/parts/
+#   call 2: carry [".stage/c2", ".stage/kernels"]
+#           command: bash .stage/c2/install.sh && export PYTHONPATH=/tmp/site:$PWD/regolith_sim \
+#                    WARP_CACHE_PATH=$PWD/.stage/kernels && python benchmarks/bench_granular.py ...
+# A later call on that machine starts with the same export. If it went back, start again at call 1.
+set -euo pipefail
+ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$ROOT"
+PY=${PYTHON:-$ROOT/.venv/bin/python}
+[[ -x "$PY" ]] || { echo "stage_device: run scripts/setup.sh first (needs $PY)" >&2; exit 1; }
+WARP_VERSION=$("$PY" -c "import warp; print(warp.__version__)")
+STAGE=$ROOT/.stage
+rm -rf "$STAGE" && mkdir -p "$STAGE/dl" "$STAGE/site" "$STAGE/c1" "$STAGE/c2"
+
+# the GPU machine runs CPython 3.12 on x86_64 manylinux
+python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+  --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+  -d "$STAGE/dl" "warp-lang==$WARP_VERSION" "$@"
+for wheel in "$STAGE"/dl/*.whl; do
+  "$PY" -m zipfile -e "$wheel" "$STAGE/site"
+done
+rm -rf "$STAGE/site/warp/bin/warp-clang.so" "$STAGE/site/warp/examples" "$STAGE/site/warp/tests"
+echo "stage_device: packing $(du -sh "$STAGE/site" | cut -f1) with xz (a few minutes on 2 cores)" >&2
+tar -C "$STAGE/site" -cf - . | xz -9 -T0 > "$STAGE/site.tar.xz"
+split -n 2 -d "$STAGE/site.tar.xz" "$STAGE/part."
+mv "$STAGE/part.00" "$STAGE/c1/" && mv "$STAGE/part.01" "$STAGE/c2/"
+cat > "$STAGE/c2/install.sh" <<'EOF'
+#!/usr/bin/env bash
+# Unpacks the staged site-packages into /tmp/site (call 1 left the first half in /tmp/parts).
+set -euo pipefail
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+[[ -f /tmp/parts/part.00 ]] || { echo "install.sh: /tmp/parts/part.00 missing: run call 1 on this machine first" >&2; exit 1; }
+mkdir -p /tmp/site
+if command -v xz >/dev/null; then
+  cat /tmp/parts/part.00 "$here/part.01" | xz -d -T0 | tar -x -C /tmp/site
+else
+  python3 -c "import io, lzma, sys, tarfile
+data = open('/tmp/parts/part.00', 'rb').read() + open(sys.argv[1], 'rb').read()
+tarfile.open(fileobj=io.BytesIO(lzma.decompress(data))).extractall('/tmp/site')" "$here/part.01"
+fi
+PYTHONPATH=/tmp/site python3 -c "import warp; print('staged warp', warp.__version__)"
+EOF
+rm -rf "$STAGE/dl" "$STAGE/site" "$STAGE/site.tar.xz"
+
+WARP_CACHE_PATH=$STAGE/kernels "$PY" "$ROOT/scripts/aot_kernels.py" --arch 90
+du -sh "$STAGE"/c1 "$STAGE"/c2 "$STAGE"/kernels
