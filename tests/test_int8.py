@@ -39,7 +39,7 @@ def test_int8_linear_is_the_product_with_the_rounded_weights(kernel):
     layer = Linear(300, 96)
     layer.bias.data.normal_()
     x = torch.randn(5, 300)
-    q = Int8Linear(layer)
+    q = Int8Linear(layer.weight, layer.bias)
     # independent: per-row symmetric rounding of the weights to 127 levels, float64 product
     w = layer.weight.detach().double()
     bias = layer.bias.detach().double()
@@ -143,3 +143,36 @@ def test_low_precision_policy_acts_like_the_float32_one(tmp_path):
     from regolith_policy.agents import make_agent
     assert make_agent('dreamer', 6, str(export), low_precision=True).policy.int8_weights > 1_000_000
     assert make_agent('dreamer', 6, str(export)).policy.int8_weights == 0
+
+
+VISUAL = {'proprio': Space((23,), 'float32'), 'depth0': Space((16, 16, 1), 'uint8')}
+
+
+@pytest.mark.parametrize('space', [SPACE, VISUAL], ids=['proprio', 'visual'])
+def test_traced_low_precision_step_is_the_eager_one(kernel, space):
+    """The low-precision policy acts through a TorchScript trace of its step; the trace must run
+    the same operations as the eager step (bf16 autocast of the convolutions included, on CPUs
+    that have it), random draws and episode resets included: equal to the last bit."""
+    cfg = make_config('debug', MID)
+    policy = Policy(space, 6, cfg, device='cpu', prior=False)
+    policy.net.eval()
+    policy.to_low_precision()
+    rng = np.random.default_rng(1)
+    traced, eager = policy.initial(2), policy.initial(2)
+    for t in range(8):
+        obs = {'proprio': rng.standard_normal((2, 23)).astype(np.float32),
+               'is_first': np.array([t == 0, t == 5])}
+        if 'depth0' in space:
+            obs['depth0'] = rng.integers(0, 256, (2, 16, 16, 1), np.uint8)
+        mode = 'train' if t % 2 else 'eval'
+        torch.manual_seed(t)
+        traced, act_traced, out_traced = policy.policy(traced, obs, mode)
+        torch.manual_seed(t)
+        with torch.inference_mode():
+            new = policy._policy_step(eager, policy.obs_to_tensors(obs), mode == 'train')
+        packed = new.pop('packed').numpy()
+        eager = new
+        assert np.array_equal(act_traced, packed[:, :6]), t
+        for k in ('deter', 'stoch'):
+            assert torch.equal(traced[k], eager[k]), (t, k)
+    assert {k[0] for k in policy._graphs} == {'trace'} and len(policy._graphs) == 2   # one per mode

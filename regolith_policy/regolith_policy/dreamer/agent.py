@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import warnings
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -195,6 +196,21 @@ class PolicyNet(nn.Module):
         return {'deter': deter, 'stoch': stoch.detach(), 'action': action}
 
 
+class _StepModule(nn.Module):
+    """Policy._policy_step over flat tensors (deter, stoch, action, *obs in `keys` order, is_first),
+    the form torch.jit.trace takes; it holds the policy's net, so the trace uses its weights."""
+
+    def __init__(self, policy: 'Policy', keys: tuple, sample: bool):
+        super().__init__()
+        self.net = policy.net
+        self.step_fn, self.keys, self.sample = policy._policy_step, keys, sample
+
+    def forward(self, deter, stoch, action, *rest):
+        obs = dict(zip(self.keys, rest[:-1]), is_first=rest[-1])
+        new = self.step_fn({'deter': deter, 'stoch': stoch, 'action': action}, obs, self.sample)
+        return new['deter'], new['stoch'], new['action'], new['packed']
+
+
 class ReturnNorm(nn.Module):
     """S = max(limit, EMA of P95(R) - P5(R)); the EMA starts at 0 without debiasing (official)."""
 
@@ -307,6 +323,7 @@ class Policy:
                               and torch.ops.mkldnn._is_mkldnn_bf16_supported())
         self.int8_weights = converted
         self.low_precision = bool(converted or self._cpu_bf16)   # a small net may have nothing to convert
+        self._graphs = {k: v for k, v in self._graphs.items() if k[0] != 'trace'}   # traced with old layers
         return converted
 
     def initial(self, batch_size: int) -> dict:
@@ -336,6 +353,8 @@ class Policy:
                 self._graphs[key] = GraphedFunction(
                     lambda c, o, s=(mode == 'train'): self._policy_step(c, o, s, graph=True))
             new = {k: v.clone() for k, v in self._graphs[key](carry, obs_t).items()}
+        elif self.low_precision:
+            new = self._traced_step(carry, obs_t, mode)
         else:
             new = self._policy_step(carry, obs_t, mode == 'train')
         packed = new.pop('packed').cpu().numpy()          # one device-to-host copy per step
@@ -352,6 +371,36 @@ class Policy:
         index = new['stoch'].argmax(-1).float()                                       # (B, S)
         new['packed'] = torch.cat([new['action'], new['deter'], index], -1)   # (B, A + D + S)
         return new
+
+    def _traced_step(self, carry, obs, mode):
+        """The low-precision CPU step replayed from a TorchScript trace (one per mode and input
+        shapes and dtypes): its ~500 small operations run without Python in between, 1.5-1.8x
+        faster at batch 1 (bench_dreamer.py). The weights are fixed once converted, so a trace
+        stays valid; the trace records the same operations, random draws included. Where tracing
+        fails (a torch without TorchScript), the step runs eagerly, with a warning."""
+        keys = tuple(self.obs_space)
+        inputs = (carry['deter'], carry['stoch'], carry['action'], *(obs[k] for k in keys), obs['is_first'])
+        key = ('trace', mode, tuple((t.dtype, tuple(t.shape)) for t in inputs))
+        if key not in self._graphs:
+            self._graphs[key] = self._trace(_StepModule(self, keys, mode == 'train'), inputs)
+        if self._graphs[key] is None:
+            return self._policy_step(carry, obs, mode == 'train')
+        deter, stoch, action, packed = self._graphs[key](*inputs)
+        return {'deter': deter, 'stoch': stoch, 'action': action, 'packed': packed}
+
+    @staticmethod
+    def _trace(module: nn.Module, inputs: tuple):
+        # torch 2.13 marks torch.jit deprecated (as it does the eager quantization API that the
+        # int8 layers use; the project pins that torch). The tracer's warnings are about shapes
+        # it bakes in, and the trace's key holds every input's shape.
+        try:
+            with warnings.catch_warnings(), torch.random.fork_rng(devices=[]):   # tracing runs the step
+                warnings.simplefilter('ignore', DeprecationWarning)
+                warnings.simplefilter('ignore', torch.jit.TracerWarning)
+                return torch.jit.trace(module, inputs, check_trace=False)
+        except (RuntimeError, AttributeError, TypeError) as e:
+            warnings.warn(f'low-precision policy: tracing its step failed, acting eagerly ({e})', RuntimeWarning)
+            return None
 
     def parameter_counts(self) -> dict[str, int]:
         n = lambda m: sum(p.numel() for p in m.parameters())

@@ -15,6 +15,11 @@ round to nearest) moves a quarter of the float32 bytes. Two kernels, the faster 
     layer; the paper_proprio step takes 4.5 ms with it (float32: 9.0 ms);
   - an AVX2-only EPYC (dreamer_cpu_epyc_avx2.json): 0.55 against 1.19 ms on that layer (relative
     error 2.0e-2 against 9.2e-3); paper_proprio 5.4 ms (float32: 10.4 ms).
+  These two step times are of the step run eagerly. A low-precision Policy now replays its step
+  from a TorchScript trace (Policy._traced_step; the layers hold their prepacked weights as
+  TorchScript objects so that they trace): on an AVX512-VNNI/BF16 EPYC (dreamer_cpu_epyc_avx512.json)
+  paper_proprio 4.2-4.8 ms against 6.0-6.1 ms eagerly, of which about 2.1 ms are these matrix
+  products (some 54 MB of int8 weights read per step, about 25 GB/s).
   PyTorch marks this eager quantization API deprecated (torch 2.13 still ships it and the project
   pins 2.13); without it the layers fall back to:
 - "int8pack" (`torch._weight_int8pack_mm`, the kernel gpt-fast and torchao's int8 weight-only mode
@@ -44,7 +49,7 @@ def backend() -> str | None:
     """The int8 kernel this PyTorch build and CPU have: "fbgemm", "int8pack" or None."""
     try:
         if 'x86' in torch.backends.quantized.supported_engines or 'fbgemm' in torch.backends.quantized.supported_engines:
-            _Fbgemm(torch.zeros(8, 64), None)(torch.zeros(1, 64))
+            _fbgemm_linear(torch.zeros(1, 64), _fbgemm_pack(torch.zeros(8, 64), None), True)
             return 'fbgemm'
     except (RuntimeError, NotImplementedError, AttributeError):
         pass
@@ -68,21 +73,20 @@ def _has_vnni() -> bool:
     return ' avx512_vnni' in flags or ' avx_vnni' in flags
 
 
-class _Fbgemm:
-    """One (N, K) weight prepacked for fbgemm's dynamic int8 linear (per output channel scales)."""
+def _fbgemm_pack(weight: torch.Tensor, bias: torch.Tensor | None):
+    """One (N, K) weight quantized per output channel and prepacked for fbgemm's dynamic int8 linear
+    (a TorchScript object, so a module holding it can be traced)."""
+    w = weight.detach().float()
+    scale = (w.abs().amax(dim=1).clamp(min=1e-30) / 127.0).double()
+    with warnings.catch_warnings():  # the eager quantization API's deprecation notices
+        warnings.simplefilter('ignore')
+        q = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.int64), 0, torch.qint8)
+        return torch.ops.quantized.linear_prepack(q, None if bias is None else bias.detach().float())
 
-    def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None):
-        w = weight.detach().float()
-        scale = (w.abs().amax(dim=1).clamp(min=1e-30) / 127.0).double()
-        with warnings.catch_warnings():  # the eager quantization API's deprecation notices
-            warnings.simplefilter('ignore')
-            q = torch.quantize_per_channel(w, scale, torch.zeros(w.shape[0], dtype=torch.int64), 0, torch.qint8)
-            self.packed = torch.ops.quantized.linear_prepack(q, None if bias is None else bias.detach().float())
-        self.reduce_range = not _has_vnni()
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """(M, K) -> (M, N) float32."""
-        return torch.ops.quantized.linear_dynamic(x.float().contiguous(), self.packed, self.reduce_range)
+def _fbgemm_linear(x: torch.Tensor, packed, reduce_range: bool) -> torch.Tensor:
+    """(M, K) -> (M, N) float32."""
+    return torch.ops.quantized.linear_dynamic(x.float().contiguous(), packed, reduce_range)
 
 
 def _quantize_rows(weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -115,17 +119,20 @@ def _int8_mm(x: torch.Tensor, q: torch.Tensor, scale: torch.Tensor) -> torch.Ten
 
 
 class Int8Linear(nn.Module):
-    """nn.Linear with int8 weights (per output channel scales); output in the input's dtype."""
+    """A linear layer y = x W^T + b from its float weight (N, K) and bias (N,), with the weight
+    stored as int8 (per output channel scales); output in the input's dtype. Traceable with
+    torch.jit.trace (the fbgemm weights are a TorchScript object held by the module)."""
 
-    def __init__(self, linear: nn.Linear):
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor | None = None):
         super().__init__()
-        self.in_features, self.out_features = linear.in_features, linear.out_features
-        bias = linear.bias.detach().float() if linear.bias is not None else torch.zeros(linear.out_features)
+        self.out_features, self.in_features = weight.shape
+        bias = bias.detach().float() if bias is not None else torch.zeros(self.out_features)
         self.kernel = backend()
         if self.kernel == 'fbgemm':
-            self.fbgemm = _Fbgemm(linear.weight, bias)
+            self.packed = _fbgemm_pack(weight, bias)
+            self.reduce_range = not _has_vnni()
         else:
-            q, scale = _quantize_rows(linear.weight)
+            q, scale = _quantize_rows(weight)
             self.register_buffer('q', q)
             self.register_buffer('scale', scale)
             self.register_buffer('bias', bias.clone())
@@ -134,38 +141,26 @@ class Int8Linear(nn.Module):
         lead = x.shape[:-1]
         x2 = x.reshape(-1, self.in_features)
         if self.kernel == 'fbgemm':
-            y = self.fbgemm(x2)
+            y = _fbgemm_linear(x2, self.packed, self.reduce_range)
         else:
             y = _int8_mm(x2, self.q, self.scale).float() + self.bias
         return y.reshape(*lead, self.out_features).to(x.dtype)
 
 
 class Int8BlockLinear(nn.Module):
-    """BlockLinear with each block's (I, O) matrix stored as int8 rows (O, I)."""
+    """BlockLinear with each block's (I, O) matrix as an Int8Linear of weight (O, I)."""
 
     def __init__(self, layer: BlockLinear):
         super().__init__()
-        self.blocks = layer.blocks
-        G, I, O = layer.weight.shape
-        self.kernel = backend()
-        bias = layer.bias.detach().float()
-        if self.kernel == 'fbgemm':
-            self.fbgemm = [_Fbgemm(layer.weight[g].t(), bias.reshape(G, O)[g]) for g in range(G)]
-        else:
-            qs, scales = zip(*(_quantize_rows(layer.weight[g].t()) for g in range(G)))
-            self.register_buffer('q', torch.stack(qs))            # (G, O, I)
-            self.register_buffer('scale', torch.stack(scales))    # (G, O)
-            self.register_buffer('bias', bias.clone())
+        G, _, O = layer.weight.shape
+        bias = layer.bias.detach().float().reshape(G, O)
+        self.block_layers = nn.ModuleList(Int8Linear(layer.weight[g].t(), bias[g]) for g in range(G))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
-        xs = x.reshape(-1, self.blocks, x.shape[-1] // self.blocks)
-        if self.kernel == 'fbgemm':
-            y = torch.cat([self.fbgemm[g](xs[:, g]) for g in range(self.blocks)], -1)
-        else:
-            y = torch.cat([_int8_mm(xs[:, g], self.q[g], self.scale[g]) for g in range(self.blocks)], -1)
-            y = y.float() + self.bias
-        return y.reshape(*lead, -1).to(x.dtype)
+        xs = x.reshape(-1, len(self.block_layers), x.shape[-1] // len(self.block_layers))
+        y = torch.cat([block(xs[:, g]) for g, block in enumerate(self.block_layers)], -1)
+        return y.reshape(*lead, -1)
 
 
 def available() -> bool:
@@ -187,7 +182,7 @@ def quantize_int8_(module: nn.Module, min_params: int = 65_536) -> int:
             setattr(module, name, Int8BlockLinear(child))
             converted += child.weight.numel()
         elif isinstance(child, nn.Linear) and child.weight.numel() >= min_params:
-            setattr(module, name, Int8Linear(child))
+            setattr(module, name, Int8Linear(child.weight, child.bias))
             converted += child.weight.numel()
         else:
             converted += quantize_int8_(child, min_params)
