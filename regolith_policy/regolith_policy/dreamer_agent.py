@@ -36,7 +36,17 @@ class DreamerAgent:
         self.keys = tuple(self.policy.obs_space)
         if "proprio" not in self.keys:
             raise CheckpointError(f"checkpoint {path} has no 'proprio' input (inputs: {list(self.keys)})")
+        self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> None:
+        """Two steps on a blank observation at load, so that no commanded step pays for tracing the
+        low-precision step (paper_proprio: 0.3 s) or for TorchScript's optimizing second run (0.05 s);
+        reset() re-seeds torch afterwards."""
+        blank = {key: np.zeros((1, *space.shape), space.dtype) for key, space in self.policy.obs_space.items()}
+        carry = self.policy.initial(1)
+        for first in (True, False):
+            carry, _, _ = self.policy.policy(carry, {**blank, "is_first": np.array([first])}, mode="eval")
 
     def reset(self) -> None:
         import torch
