@@ -74,6 +74,17 @@ class SyntheticExcavationEnv:
         return self._obs(first, self.t >= self.length)
 
 
+def cpu_isa() -> list[str]:
+    """The vector instructions that decide the CPU figures (int8 and bf16 kernels): the 2-core
+    machine is not the same CPU every session."""
+    try:
+        with open('/proc/cpuinfo') as f:
+            flags = set(next((line for line in f if line.startswith('flags')), '').split())
+    except OSError:
+        return []
+    return sorted(f for f in flags if f in ('avx2', 'avx512f', 'avx512_vnni', 'avx_vnni', 'avx512_bf16', 'amx_bf16', 'amx_int8'))
+
+
 def sync(device):
     if device.type == 'cuda':
         torch.cuda.synchronize()
@@ -286,7 +297,7 @@ def main(argv=None):
         'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
         'device': device_name(device), 'device_type': device.type,
         'torch': torch.__version__, 'python': platform.python_version(),
-        'cpu_threads': torch.get_num_threads(),
+        'cpu_threads': torch.get_num_threads(), 'cpu_isa': cpu_isa(),
         'load_average_1_5_15min': [round(x, 2) for x in os.getloadavg()],
         'targets': {'latency_ms': 1.0 if cuda else 5.0, 'throughput_env_steps_per_s': 60.0},
         'command': ' '.join(['python', 'benchmarks/bench_dreamer.py', *(argv or sys.argv[1:])]),
