@@ -5,6 +5,8 @@
 #
 #   scripts/stage_device.sh                      # warp-lang only (bench_granular, the renderer)
 #   scripts/stage_device.sh mujoco==4.0.1 ...    # plus these wheels, unpacked beside it
+#   STAGE_OLD=e4a473f scripts/stage_device.sh    # plus that commit's solver and benchmark in
+#                                                # .stage/old, for an A/B (benchmarks/gpu_session.sh)
 #
 # How it fits:
 # - warp-lang is repacked without warp-clang.so (69 MB, Warp's CPU kernel compiler: CUDA kernels
@@ -18,9 +20,10 @@
 # Then, on ONE warm machine (it goes back about 30 s after a call ends; a fresh one starts bare):
 #   call 1: carry [".stage/c1"]
 #           command: mkdir -p /tmp/parts && cp .stage/c1/* /tmp/parts/
-#   call 2: carry [".stage/c2", ".stage/kernels"]
-#           command: bash .stage/c2/install.sh && export PYTHONPATH=/tmp/site:$PWD/regolith_sim \
-#                    WARP_CACHE_PATH=$PWD/.stage/kernels && python benchmarks/bench_granular.py ...
+#   call 2: carry [".stage/c2", ".stage/kernels", ".stage/old"]
+#           command: bash .stage/c2/install.sh && bash benchmarks/gpu_session.sh
+#           (or, for one benchmark: export PYTHONPATH=/tmp/site:$PWD/regolith_sim
+#            WARP_CACHE_PATH=$PWD/.stage/kernels && python benchmarks/bench_granular.py ...)
 # A later call on that machine starts with the same export. If it went back, start again at call 1.
 set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -62,4 +65,19 @@ EOF
 rm -rf "$STAGE/dl" "$STAGE/site" "$STAGE/site.tar.xz"
 
 WARP_CACHE_PATH=$STAGE/kernels "$PY" "$ROOT/scripts/aot_kernels.py" --arch 90
+if [[ -n "${STAGE_OLD:-}" ]]; then
+  mkdir -p "$STAGE/old"
+  git archive "$STAGE_OLD" regolith_sim benchmarks/bench_granular.py | tar -x -C "$STAGE/old"
+  git rev-parse --short "$STAGE_OLD" > "$STAGE/old/COMMIT"
+  # its modules differ from this tree's: compile them ahead of time too
+  WARP_CACHE_PATH=$STAGE/kernels "$PY" - "$STAGE/old/regolith_sim" <<'PYEOF'
+import sys
+sys.path.insert(0, sys.argv[1])
+import warp as wp
+wp.config.quiet = True
+import regolith_sim.granular  # noqa: F401
+for use_ptx in (False, True):
+    wp.compile_aot_module("regolith_sim.granular", arch=90, use_ptx=use_ptx)
+PYEOF
+fi
 du -sh "$STAGE"/c1 "$STAGE"/c2 "$STAGE"/kernels
