@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
+import platform
 import subprocess
 import sys
 import threading
@@ -155,6 +157,28 @@ def summarize(bag: Path, out: Path) -> dict:
     return counts
 
 
+def write_metrics(path: Path, final: dict, wall: float, duration: float, args) -> None:
+    """The episode's metrics for scripts and comparisons between runs (written whole or not at
+    all). A run repeats exactly on one machine but not across CPUs, hence the CPU's flags."""
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    try:
+        flags = next((line for line in open("/proc/cpuinfo") if line.startswith("flags")), "").split()
+    except OSError:
+        flags = []
+    record = {"date": datetime.datetime.now().isoformat(timespec="seconds"), "commit": commit,
+              "config": str(args.config), "set": args.set, "episode_s": duration, "wall_s": round(wall, 1),
+              "excavated_volume_l": final["volume"], "stabilized_particles": final["stabilized"],
+              "particles": final["particles"], "dust": final["dust"], "jerk_mean_squared": final["jerk"],
+              "cpu": platform.processor() or platform.machine(), "cpu_avx512": "avx512f" in flags}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
@@ -202,6 +226,7 @@ def main() -> int:
         print(f"[main] excavated volume: {final['volume']:.4f} L ({final['stabilized']} of {final['particles']} "
               f"particles lifted and at rest)\n[main] dust (cumulative fraction faster than 0.02 m/s): "
               f"{final['dust']:.4f}\n[main] motion jerk (mean squared, rad^2/s^6): {final['jerk']:.1f}")
+        write_metrics(out / "metrics.json", final, wall, duration, args)
     else:
         print("[main] warning: no final metrics message was received", file=sys.stderr)
     if not bag.exists():
