@@ -3,6 +3,8 @@ computations, and a low-precision policy against its float32 original."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -148,6 +150,29 @@ def test_low_precision_policy_acts_like_the_float32_one(tmp_path):
 VISUAL = {'proprio': Space((23,), 'float32'), 'depth0': Space((16, 16, 1), 'uint8')}
 
 
+def _rollout_traced_and_eager(policy, space, steps=8, batch=2, seed=1):
+    """Steps `policy.policy` (traced) and the eager step side by side from the same seeds; asserts
+    they agree to the last bit."""
+    rng = np.random.default_rng(seed)
+    traced, eager = policy.initial(batch), policy.initial(batch)
+    for t in range(steps):
+        obs = {'proprio': rng.standard_normal((batch, 23)).astype(np.float32),
+               'is_first': np.array([t == 0, t == 5][:batch])}
+        if 'depth0' in space:
+            obs['depth0'] = rng.integers(0, 256, (batch, 16, 16, 1), np.uint8)
+        mode = 'train' if t % 2 else 'eval'
+        torch.manual_seed(t)
+        traced, act_traced, _ = policy.policy(traced, obs, mode)
+        torch.manual_seed(t)
+        with torch.inference_mode():
+            new = policy._policy_step(eager, policy.obs_to_tensors(obs), mode == 'train')
+        packed = new.pop('packed').numpy()
+        eager = new
+        assert np.array_equal(act_traced, packed[:, :6]), t
+        for k in ('deter', 'stoch'):
+            assert torch.equal(traced[k], eager[k]), (t, k)
+
+
 @pytest.mark.parametrize('space', [SPACE, VISUAL], ids=['proprio', 'visual'])
 def test_traced_low_precision_step_is_the_eager_one(kernel, space):
     """The low-precision policy acts through a TorchScript trace of its step; the trace must run
@@ -157,22 +182,28 @@ def test_traced_low_precision_step_is_the_eager_one(kernel, space):
     policy = Policy(space, 6, cfg, device='cpu', prior=False)
     policy.net.eval()
     policy.to_low_precision()
-    rng = np.random.default_rng(1)
-    traced, eager = policy.initial(2), policy.initial(2)
-    for t in range(8):
-        obs = {'proprio': rng.standard_normal((2, 23)).astype(np.float32),
-               'is_first': np.array([t == 0, t == 5])}
-        if 'depth0' in space:
-            obs['depth0'] = rng.integers(0, 256, (2, 16, 16, 1), np.uint8)
-        mode = 'train' if t % 2 else 'eval'
-        torch.manual_seed(t)
-        traced, act_traced, out_traced = policy.policy(traced, obs, mode)
-        torch.manual_seed(t)
-        with torch.inference_mode():
-            new = policy._policy_step(eager, policy.obs_to_tensors(obs), mode == 'train')
-        packed = new.pop('packed').numpy()
-        eager = new
-        assert np.array_equal(act_traced, packed[:, :6]), t
-        for k in ('deter', 'stoch'):
-            assert torch.equal(traced[k], eager[k]), (t, k)
-    assert {k[0] for k in policy._graphs} == {'trace'} and len(policy._graphs) == 2   # one per mode
+    if 'depth0' in space:
+        assert policy._cpu_bf16 == torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    _rollout_traced_and_eager(policy, space)
+    _rollout_traced_and_eager(policy, space, steps=2, batch=1)     # another batch size: its own traces
+    traces = {k: v for k, v in policy._graphs.items() if k[0] == 'trace'}
+    assert len(traces) == 4 and all(v is not None for v in traces.values())   # 2 modes x 2 batch sizes
+
+
+def test_low_precision_policy_acts_eagerly_where_tracing_fails(monkeypatch):
+    cfg = make_config('debug', MID)
+    policy = Policy(SPACE, 6, cfg, device='cpu', prior=False)
+    policy.net.eval()
+    policy.to_low_precision()
+
+    real_trace = torch.jit.trace
+
+    def tracer_warns(module, inputs, **kw):   # what data-dependent Python control flow makes it do
+        warnings.warn('Converting a tensor to a Python boolean might cause the trace to be incorrect',
+                      torch.jit.TracerWarning)
+        return real_trace(module, inputs, **kw)
+
+    monkeypatch.setattr(torch.jit, 'trace', tracer_warns)
+    with pytest.warns(RuntimeWarning, match='tracing its step failed, acting eagerly'):
+        _rollout_traced_and_eager(policy, SPACE, steps=2)
+    assert all(v is None for k, v in policy._graphs.items() if k[0] == 'trace')

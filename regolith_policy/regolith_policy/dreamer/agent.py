@@ -374,30 +374,39 @@ class Policy:
 
     def _traced_step(self, carry, obs, mode):
         """The low-precision CPU step replayed from a TorchScript trace (one per mode and input
-        shapes and dtypes): its ~500 small operations run without Python in between, 1.5-1.8x
-        faster at batch 1 (bench_dreamer.py). The weights are fixed once converted, so a trace
-        stays valid; the trace records the same operations, random draws included. Where tracing
-        fails (a torch without TorchScript), the step runs eagerly, with a warning."""
+        shapes and dtypes): its ~500 small operations run without Python in between; at batch 1,
+        paper_proprio 1.3-1.4x and paper_visual 1.1-1.3x faster than eagerly (`trace_ab` in
+        benchmarks/results/dreamer_cpu_epyc_avx512.json). The weights are fixed once converted, so
+        a trace stays valid; it records the same operations, random draws included. Where tracing
+        or a replay fails, this layout acts eagerly from then on, with a warning."""
         keys = tuple(self.obs_space)
         inputs = (carry['deter'], carry['stoch'], carry['action'], *(obs[k] for k in keys), obs['is_first'])
         key = ('trace', mode, tuple((t.dtype, tuple(t.shape)) for t in inputs))
         if key not in self._graphs:
             self._graphs[key] = self._trace(_StepModule(self, keys, mode == 'train'), inputs)
-        if self._graphs[key] is None:
-            return self._policy_step(carry, obs, mode == 'train')
-        deter, stoch, action, packed = self._graphs[key](*inputs)
-        return {'deter': deter, 'stoch': stoch, 'action': action, 'packed': packed}
+        if self._graphs[key] is not None:
+            try:
+                deter, stoch, action, packed = self._graphs[key](*inputs)
+                return {'deter': deter, 'stoch': stoch, 'action': action, 'packed': packed}
+            except RuntimeError as e:   # e.g. TorchScript's optimizing second run
+                warnings.warn(f'low-precision policy: its traced step failed, acting eagerly ({e})', RuntimeWarning)
+                self._graphs[key] = None
+        return self._policy_step(carry, obs, mode == 'train')
 
     @staticmethod
     def _trace(module: nn.Module, inputs: tuple):
-        # torch 2.13 marks torch.jit deprecated (as it does the eager quantization API that the
-        # int8 layers use; the project pins that torch). The tracer's warnings are about shapes
-        # it bakes in, and the trace's key holds every input's shape.
+        """torch.jit.trace of the step, or None (with a warning) where it fails or where the
+        tracer warns: its warnings mean Python control flow on tensor values, which a trace would
+        freeze at the first call's values (the step has none today). torch 2.13 marks torch.jit
+        deprecated, as it does the eager quantization API of the int8 layers; the project pins it."""
         try:
-            with warnings.catch_warnings(), torch.random.fork_rng(devices=[]):   # tracing runs the step
-                warnings.simplefilter('ignore', DeprecationWarning)
-                warnings.simplefilter('ignore', torch.jit.TracerWarning)
-                return torch.jit.trace(module, inputs, check_trace=False)
+            with warnings.catch_warnings(record=True) as caught, torch.random.fork_rng(devices=[]):
+                warnings.simplefilter('always', torch.jit.TracerWarning)
+                traced = torch.jit.trace(module, inputs, check_trace=False)   # runs the step: draws forked
+            frozen = [str(w.message) for w in caught if issubclass(w.category, torch.jit.TracerWarning)]
+            if frozen:
+                raise RuntimeError(f'the tracer warned: {frozen[0]}')
+            return traced
         except (RuntimeError, AttributeError, TypeError) as e:
             warnings.warn(f'low-precision policy: tracing its step failed, acting eagerly ({e})', RuntimeWarning)
             return None

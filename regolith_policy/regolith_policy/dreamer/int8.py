@@ -18,8 +18,8 @@ round to nearest) moves a quarter of the float32 bytes. Two kernels, the faster 
   These two step times are of the step run eagerly. A low-precision Policy now replays its step
   from a TorchScript trace (Policy._traced_step; the layers hold their prepacked weights as
   TorchScript objects so that they trace): on an AVX512-VNNI/BF16 EPYC (dreamer_cpu_epyc_avx512.json)
-  paper_proprio 4.2-4.8 ms against 6.0-6.1 ms eagerly, of which about 2.1 ms are these matrix
-  products (some 54 MB of int8 weights read per step, about 25 GB/s).
+  paper_proprio 4.2-4.8 ms against 6.0-6.1 ms eagerly, of which 2.1 ms are these matrix products
+  (torch.profiler, `profile_low_precision` there; 54 MB of int8 weights read per step, ~25 GB/s).
   PyTorch marks this eager quantization API deprecated (torch 2.13 still ships it and the project
   pins 2.13); without it the layers fall back to:
 - "int8pack" (`torch._weight_int8pack_mm`, the kernel gpt-fast and torchao's int8 weight-only mode
@@ -109,12 +109,13 @@ def _pad_k(t: torch.Tensor) -> torch.Tensor:
     return torch.nn.functional.pad(t, (0, extra)) if extra else t
 
 
-def _int8_mm(x: torch.Tensor, q: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """(M, K) activations times int8 weights (N, K') -> (M, N) bf16, K' = K rounded up to
-    _K_ALIGN (the padded weight columns are zero)."""
+def _int8_mm(x: torch.Tensor, q: torch.Tensor, scale: torch.Tensor, pad: int = 0) -> torch.Tensor:
+    """(M, K) activations times int8 weights (N, K + pad) -> (M, N) bf16, K + pad = K rounded up
+    to _K_ALIGN (the padded weight columns are zero). `pad` is a plain int, not read off the
+    shapes: a branch on a traced shape would make torch.jit.trace warn (Policy._trace)."""
     x = x.to(torch.bfloat16)
-    if x.shape[-1] != q.shape[-1]:
-        x = torch.nn.functional.pad(x, (0, q.shape[-1] - x.shape[-1]))
+    if pad:
+        x = torch.nn.functional.pad(x, (0, pad))
     return torch._weight_int8pack_mm(x.contiguous(), q, scale)
 
 
@@ -133,6 +134,7 @@ class Int8Linear(nn.Module):
             self.reduce_range = not _has_vnni()
         else:
             q, scale = _quantize_rows(weight)
+            self.k_pad = q.shape[-1] - self.in_features
             self.register_buffer('q', q)
             self.register_buffer('scale', scale)
             self.register_buffer('bias', bias.clone())
@@ -143,7 +145,7 @@ class Int8Linear(nn.Module):
         if self.kernel == 'fbgemm':
             y = _fbgemm_linear(x2, self.packed, self.reduce_range)
         else:
-            y = _int8_mm(x2, self.q, self.scale).float() + self.bias
+            y = _int8_mm(x2, self.q, self.scale, self.k_pad).float() + self.bias
         return y.reshape(*lead, self.out_features).to(x.dtype)
 
 
