@@ -40,13 +40,16 @@ class DreamerAgent:
         self.reset()
 
     def _warm_up(self) -> None:
-        """Two steps on a blank observation at load, so that no commanded step pays for tracing the
-        low-precision step (paper_proprio: 0.3 s) or for TorchScript's optimizing second run (0.05 s);
-        reset() re-seeds torch afterwards."""
+        """Steps on a blank observation at load, so that no commanded step pays for building the
+        fast path: on a CPU in low precision, the trace (paper_proprio: 0.3 s) and TorchScript's
+        optimizing second run (0.05 s); on CUDA, the three eager warm-up calls and the capture of
+        the step's CUDA graph (agent.GraphedFunction), and torch.compile. reset() re-seeds torch
+        afterwards, so acting is as without the warm-up."""
+        steps = 4 if self.policy.cuda else 2 if self.policy.low_precision else 0
         blank = {key: np.zeros((1, *space.shape), space.dtype) for key, space in self.policy.obs_space.items()}
         carry = self.policy.initial(1)
-        for first in (True, False):
-            carry, _, _ = self.policy.policy(carry, {**blank, "is_first": np.array([first])}, mode="eval")
+        for k in range(steps):
+            carry, _, _ = self.policy.policy(carry, {**blank, "is_first": np.array([k == 0])}, mode="eval")
 
     def reset(self) -> None:
         import torch
