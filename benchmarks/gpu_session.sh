@@ -7,37 +7,48 @@
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
 # Parts: (1) granular, 16 envs x 100k, collapse and settled scenes, one- and two-step adaptive lists;
-# (2) the same on the staged old solver (.stage/old), for an A/B on one card; (3) DreamerV3 training
-# throughput (paper_proprio, train ratio 256, compiled); (4) the granular tests on CUDA.
+# (2) both scenes on the staged old solver (.stage/old), for an A/B on one card (e4a473f's lists
+# serve one step each: it has no --neighbor-steps); (3) DreamerV3 training throughput
+# (paper_proprio, train ratio 256, compiled); (4) the granular tests on CUDA.
+# Exits 1 if any part failed (each part's failure is also in the log).
 # For a dry run on a CPU: DEVICE=cpu ENVS=2 PARTICLES=2000 STEPS=10 SITE=<site-packages> OUT=/tmp/o
-set -u
+set -uo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$ROOT"
 OUT=${OUT:?set OUT (the device tool sets it)}
 DEVICE=${DEVICE:-cuda:0}; ENVS=${ENVS:-16}; PARTICLES=${PARTICLES:-100000}; STEPS=${STEPS:-300}
 SITE=${SITE:-/tmp/site}
 export MUJOCO_GL=disable REGOLITH_CACHE=/tmp/regolith_cache PYTHONUNBUFFERED=1
-export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$ROOT/.stage/kernels}
+if [[ $DEVICE == cuda* ]]; then
+  export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$ROOT/.stage/kernels}   # the staged sm_90 kernels
+fi
 new_path=$SITE:$ROOT/regolith_sim:$ROOT/regolith_policy:$ROOT/tests
 start=$(date +%s)
+failed=()
 part() { echo "== $1, at $(( $(date +%s) - start )) s"; }
+check() { local rc=$?; [[ $rc == 0 ]] || { failed+=("$1 (exit $rc)"); echo "== FAILED: $1 (exit $rc)"; }; }
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/dev/null
 B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --iterations 2 --lists adaptive"
 
 part "granular, this solver"
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene collapse settled --neighbor-steps 1 2 \
-  --out "$OUT/granular_new.json"
+  --out "$OUT/granular_new.json"; check "granular, this solver"
 if [[ -d .stage/old ]]; then
   part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null))"
   # its benchmark puts its own regolith_sim first on the path
   PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --scene collapse settled \
-    --out "$OUT/granular_old.json"
+    --out "$OUT/granular_old.json"; check "granular, old solver"
 fi
 if [[ $DEVICE == cuda* ]]; then
   part "DreamerV3 training throughput"
   PYTHONPATH=$new_path python benchmarks/bench_dreamer.py --device cuda --parts throughput --variants compiled \
-    --seconds 15 --out "$OUT/dreamer_throughput.json"
+    --seconds 15 --out "$OUT/dreamer_throughput.json"; check "DreamerV3 throughput"
 fi
 part "granular tests"
 PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
+check "granular tests"
 part "done"
+if (( ${#failed[@]} )); then
+  printf '== failed parts: %s\n' "${failed[*]}"
+  exit 1
+fi

@@ -4,7 +4,9 @@
 # call carries 64 MiB).
 #
 #   scripts/stage_device.sh                      # warp-lang only (bench_granular, the renderer)
-#   scripts/stage_device.sh mujoco==4.0.1 ...    # plus these wheels, unpacked beside it
+#   scripts/stage_device.sh mujoco==4.0.1 ...    # plus these wheels, unpacked beside it (fetched
+#                                                # without dependencies: name those too; every
+#                                                # wheel grows both halves, 64 MiB a call at most)
 #   STAGE_OLD=e4a473f scripts/stage_device.sh    # plus that commit's solver and benchmark in
 #                                                # .stage/old, for an A/B (benchmarks/gpu_session.sh)
 #
@@ -32,6 +34,9 @@ PY=${PYTHON:-$ROOT/.venv/bin/python}
 [[ -x "$PY" ]] || { echo "stage_device: run scripts/setup.sh first (needs $PY)" >&2; exit 1; }
 WARP_VERSION=$("$PY" -c "import warp; print(warp.__version__)")
 STAGE=$ROOT/.stage
+if [[ -n "${STAGE_OLD:-}" ]]; then   # before minutes of packing, not after
+  git rev-parse --verify --quiet "$STAGE_OLD^{commit}" >/dev/null || { echo "stage_device: no commit $STAGE_OLD" >&2; exit 1; }
+fi
 rm -rf "$STAGE" && mkdir -p "$STAGE/dl" "$STAGE/site" "$STAGE/c1" "$STAGE/c2"
 
 # the GPU machine runs CPython 3.12 on x86_64 manylinux
