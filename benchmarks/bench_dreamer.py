@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT / 'regolith_policy'))   # runnable without the ROS w
 
 from regolith_policy.dreamer import (PAPER_SPACES, Policy, Trainer, make_config,  # noqa: E402
                                      memory_report, parameter_counts)
+from regolith_policy.dreamer.int8 import cpu_flags  # noqa: E402
 
 RESULTS = ROOT / 'benchmarks' / 'results'
 
@@ -77,12 +78,8 @@ class SyntheticExcavationEnv:
 def cpu_isa() -> list[str]:
     """The vector instructions that decide the CPU figures (int8 and bf16 kernels): the 2-core
     machine is not the same CPU every session."""
-    try:
-        with open('/proc/cpuinfo') as f:
-            flags = set(next((line for line in f if line.startswith('flags')), '').split())
-    except OSError:
-        return []
-    return sorted(f for f in flags if f in ('avx2', 'avx512f', 'avx512_vnni', 'avx_vnni', 'avx512_bf16', 'amx_bf16', 'amx_int8'))
+    wanted = ('avx2', 'avx512f', 'avx512_vnni', 'avx_vnni', 'avx512_bf16', 'amx_bf16', 'amx_int8')
+    return sorted(f for f in cpu_flags() if f in wanted)
 
 
 def sync(device):

@@ -63,14 +63,19 @@ def backend() -> str | None:
 
 
 @functools.cache
-def _has_vnni() -> bool:
-    """Whether fbgemm's uint8 x int8 products accumulate without saturating (VNNI instructions)."""
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags (/proc/cpuinfo; empty where there is none): which int8 and bf16
+    kernels run, and so the CPU figures (bench_dreamer.py records them)."""
     try:
         with open('/proc/cpuinfo') as f:
-            flags = f.read()
+            return frozenset(next((line for line in f if line.startswith('flags')), '').split())
     except OSError:
-        return False
-    return ' avx512_vnni' in flags or ' avx_vnni' in flags
+        return frozenset()
+
+
+def _has_vnni() -> bool:
+    """Whether fbgemm's uint8 x int8 products accumulate without saturating (VNNI instructions)."""
+    return bool({'avx512_vnni', 'avx_vnni'} & cpu_flags())
 
 
 def _fbgemm_pack(weight: torch.Tensor, bias: torch.Tensor | None):
