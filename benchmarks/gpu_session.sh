@@ -9,7 +9,8 @@
 # Parts: (1) granular, 16 envs x 100k, collapse and settled scenes, one- and two-step adaptive lists;
 # (2) both scenes on the staged old solver (.stage/old), for an A/B on one card (e4a473f's lists
 # serve one step each: it has no --neighbor-steps); (3) DreamerV3 training throughput
-# (paper_proprio, train ratio 256, compiled); (4) the granular tests on CUDA.
+# (paper_proprio, train ratio 256, compiled); (4) part 1 at the solver's default 4 iterations
+# (1 and 2 run 2: the A/B of 2026-12-13 did); (5) the granular tests on CUDA.
 # Exits 1 if any part failed (each part's failure is also in the log).
 # For a dry run on a CPU: DEVICE=cpu ENVS=2 PARTICLES=2000 STEPS=10 SITE=<site-packages> OUT=/tmp/o
 set -uo pipefail
@@ -28,15 +29,15 @@ failed=()
 part() { echo "== $1, at $(( $(date +%s) - start )) s"; }
 check() { local rc=$?; [[ $rc == 0 ]] || { failed+=("$1 (exit $rc)"); echo "== FAILED: $1 (exit $rc)"; }; }
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/dev/null
-B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --iterations 2 --lists adaptive"
+B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --lists adaptive"
 
 part "granular, this solver"
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene collapse settled --neighbor-steps 1 2 \
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --iterations 2 --scene collapse settled --neighbor-steps 1 2 \
   --out "$OUT/granular_new.json"; check "granular, this solver"
 if [[ -d .stage/old ]]; then
   part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null))"
   # its benchmark puts its own regolith_sim first on the path
-  PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --scene collapse settled \
+  PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --iterations 2 --scene collapse settled \
     --out "$OUT/granular_old.json"; check "granular, old solver"
 fi
 if [[ $DEVICE == cuda* ]]; then
@@ -44,6 +45,9 @@ if [[ $DEVICE == cuda* ]]; then
   PYTHONPATH=$new_path python benchmarks/bench_dreamer.py --device cuda --parts throughput --variants compiled \
     --seconds 15 --out "$OUT/dreamer_throughput.json"; check "DreamerV3 throughput"
 fi
+part "granular, this solver, the default 4 iterations"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 2 \
+  --out "$OUT/granular_new_default_iterations.json"; check "granular, default iterations"
 part "granular tests"
 PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
 check "granular tests"
