@@ -23,7 +23,9 @@ export MUJOCO_GL=disable REGOLITH_CACHE=/tmp/regolith_cache PYTHONUNBUFFERED=1
 if [[ $DEVICE == cuda* ]]; then
   export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$ROOT/.stage/kernels}   # the staged sm_90 kernels
 fi
-new_path=$SITE:$ROOT/regolith_sim:$ROOT/regolith_policy:$ROOT/tests
+# the cmeel prefix's packages (Pinocchio), where STAGE_EXCAVATION staged them
+new_path=$SITE:$SITE/cmeel.prefix/lib/python3.12/site-packages:$ROOT/regolith_sim:$ROOT/regolith_osc_controller
+new_path=$new_path:$ROOT/regolith_policy:$ROOT/tests
 start=$(date +%s)
 failed=()
 part() { echo "== $1, at $(( $(date +%s) - start )) s"; }

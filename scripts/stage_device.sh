@@ -9,6 +9,11 @@
 #                                                # wheel grows both halves, 64 MiB a call at most)
 #   STAGE_OLD=e4a473f scripts/stage_device.sh    # plus that commit's solver and benchmark in
 #                                                # .stage/old, for an A/B (benchmarks/gpu_session.sh)
+#   STAGE_EXCAVATION=1 scripts/stage_device.sh   # plus what the in-process excavation environment
+#                                                # needs there (MuJoCo, Pinocchio and its cmeel
+#                                                # libraries, example-robot-data's Panda, trimesh,
+#                                                # manifold3d, gymnasium), trimmed to what they load
+#                                                # at run time: about 26 MiB more, still two calls
 #
 # How it fits:
 # - warp-lang is repacked without warp-clang.so (69 MB, Warp's CPU kernel compiler: CUDA kernels
@@ -43,10 +48,44 @@ rm -rf "$STAGE" && mkdir -p "$STAGE/dl" "$STAGE/site" "$STAGE/c1" "$STAGE/c2"
 python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
   --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
   -d "$STAGE/dl" "warp-lang==$WARP_VERSION" "$@"
+if [[ -n "${STAGE_EXCAVATION:-}" ]]; then
+  # the versions this tree's venv runs; the GPU machine has numpy, scipy, torch, matplotlib,
+  # safetensors, tqdm and typing-extensions already (mujoco's viewer wheels are left out: nothing
+  # here opens a window)
+  mapfile -t excavation < <("$PY" - <<'PYEOF'
+from importlib.metadata import version
+for name in ("mujoco", "mujoco-core", "pin", "libpinocchio", "coal", "libcoal", "eigenpy", "cmeel-boost",
+             "cmeel-urdfdom", "cmeel-console-bridge", "cmeel-tinyxml2", "cmeel-assimp", "cmeel-zlib",
+             "cmeel-octomap", "cmeel-qhull", "example-robot-data", "trimesh", "manifold3d", "gymnasium",
+             "farama-notifications"):
+    print(f"{name}=={version(name)}")
+PYEOF
+)
+  python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+    --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
+    --platform manylinux2014_x86_64 -d "$STAGE/dl" "${excavation[@]}"
+fi
 for wheel in "$STAGE"/dl/*.whl; do
   "$PY" -m zipfile -e "$wheel" "$STAGE/site"
 done
 rm -rf "$STAGE/site/warp/bin/warp-clang.so" "$STAGE/site/warp/examples" "$STAGE/site/warp/tests"
+prefix=$STAGE/site/cmeel.prefix
+if [[ -d $prefix ]]; then
+  # Of the cmeel prefix (about 800 MB unpacked), keep the Python packages, the shared libraries
+  # their extension modules load (ldd, from their RPATHs) and the Panda's description; headers,
+  # static libraries, tools and the other robots go.
+  needed=$(find "$prefix/lib/python3.12" -name '*.so*' -print0 | xargs -0 ldd 2>/dev/null \
+           | grep -o "$prefix/[^ ]*" | xargs -rn1 basename | sort -u)
+  [[ -n $needed ]] || { echo "stage_device: ldd found no libraries of the cmeel prefix" >&2; exit 1; }
+  for f in "$prefix"/lib/*; do
+    name=$(basename "$f")
+    if [[ -d $f ]]; then [[ $name == python3.12 ]] || rm -rf "$f"
+    elif ! grep -qxF "$name" <<<"$needed"; then rm -f "$f"; fi
+  done
+  rm -rf "$prefix/include" "$prefix/bin" "$STAGE"/site/*.data "$STAGE/site/mujoco/doc"
+  find "$prefix/share" -mindepth 1 -maxdepth 1 ! -name example-robot-data -exec rm -rf {} +
+  find "$prefix/share/example-robot-data/robots" -mindepth 1 -maxdepth 1 ! -name panda_description -exec rm -rf {} +
+fi
 echo "stage_device: packing $(du -sh "$STAGE/site" | cut -f1) with xz (a few minutes on 2 cores)" >&2
 tar -C "$STAGE/site" -cf - . | xz -9 -T0 > "$STAGE/site.tar.xz"
 split -n 2 -d "$STAGE/site.tar.xz" "$STAGE/part."
@@ -66,6 +105,10 @@ data = open('/tmp/parts/part.00', 'rb').read() + open(sys.argv[1], 'rb').read()
 tarfile.open(fileobj=io.BytesIO(lzma.decompress(data))).extractall('/tmp/site')" "$here/part.01"
 fi
 PYTHONPATH=/tmp/site python3 -c "import warp; print('staged warp', warp.__version__)"
+if [[ -d /tmp/site/cmeel.prefix ]]; then   # Pinocchio's packages sit in the cmeel prefix (a .pth that PYTHONPATH skips)
+  PYTHONPATH=/tmp/site:/tmp/site/cmeel.prefix/lib/python3.12/site-packages python3 -c \
+    "import mujoco, pinocchio; print('staged mujoco', mujoco.__version__, 'pinocchio', pinocchio.__version__)"
+fi
 EOF
 rm -rf "$STAGE/dl" "$STAGE/site" "$STAGE/site.tar.xz"
 

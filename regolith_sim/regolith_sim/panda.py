@@ -8,6 +8,7 @@ the flange (panda_link8), as in the paper.
 from __future__ import annotations
 
 import functools
+import sys
 import sysconfig
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -36,9 +37,10 @@ _DROPPED_LINKS = {"panda_hand", "panda_hand_tcp", "panda_leftfinger", "panda_rig
 
 @functools.lru_cache(maxsize=1)
 def description_dir() -> Path:
-    """panda_description of the example-robot-data wheel (a cmeel prefix inside site-packages)."""
-    candidates = [Path(sysconfig.get_paths()[k]) / "cmeel.prefix/share" / _URDF_RELATIVE
-                  for k in ("purelib", "platlib")]
+    """panda_description of the example-robot-data wheel (a cmeel prefix inside site-packages, or
+    inside a folder on sys.path: wheels unpacked into a PYTHONPATH folder, as on the GPU machine)."""
+    site_dirs = [sysconfig.get_paths()[k] for k in ("purelib", "platlib")] + [p for p in sys.path if p]
+    candidates = list(dict.fromkeys(Path(p) / "cmeel.prefix/share" / _URDF_RELATIVE for p in site_dirs))
     candidates += [Path(p) / "share" / _URDF_RELATIVE for p in ("/opt/openrobots", "/usr")]
     for path in candidates:
         if (path / "urdf/panda.urdf").is_file():
