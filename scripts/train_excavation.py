@@ -92,6 +92,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--train-ratio", type=float, default=None, help="default: the preset's")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="a DreamerV3 config override, e.g. --set run.batch_size=8 (repeatable)")
+    ap.add_argument("--cuda-graph", default="on", choices=["on", "off"], help="CUDA graphs of update and policy step")
+    ap.add_argument("--compile", default="on", choices=["on", "off"], help="torch.compile'd RSSM steps (CUDA)")
     ap.add_argument("--device", default="auto", help="the agent's torch device")
     ap.add_argument("--sim-device", default=None, help="Warp device of the particles (default: Warp's)")
     ap.add_argument("--seed", type=int, default=0)
@@ -107,7 +109,8 @@ def main(argv=None) -> dict:
     if device.type == "cuda":
         torch.backends.cuda.matmul.allow_tf32 = True
     torch.manual_seed(args.seed)
-    overrides = {"run.envs": args.envs, "run.seed": args.seed, "run.save_replay": args.save_replay}
+    overrides = {"run.envs": args.envs, "run.seed": args.seed, "run.save_replay": args.save_replay,
+                 "run.cuda_graph": args.cuda_graph == "on", "run.compile": args.compile == "on"}
     if args.train_ratio is not None:
         overrides["run.train_ratio"] = args.train_ratio
     for item in args.set:
@@ -126,7 +129,9 @@ def main(argv=None) -> dict:
                "commit": commit or None, "torch": torch.__version__,
                "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
                "preset": args.preset, "envs": args.envs, "particles_per_env": args.particles,
-               "mode": args.mode, "episode_seconds": args.episode_seconds, "train_ratio": cfg.run.train_ratio, "resumed_at_step": trainer.step,
+               "mode": args.mode, "episode_seconds": args.episode_seconds, "train_ratio": cfg.run.train_ratio,
+               "cuda_graph": cfg.run.cuda_graph and device.type == "cuda",
+               "compile": cfg.run.compile and device.type == "cuda", "resumed_at_step": trainer.step,
                "command": " ".join(["python", "scripts/train_excavation.py", *(argv or sys.argv[1:])])}
     out_json = args.out / "summary.json"
     deadline = time.monotonic() + args.minutes * 60 if args.minutes else float("inf")
