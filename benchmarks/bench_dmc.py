@@ -7,7 +7,9 @@ dreamerv3.md: cartpole_swingup 840 at 250K env frames, ...).
     python benchmarks/bench_dmc.py --task cartpole_swingup --minutes 9 --device cuda --out $OUT/dmc
     python benchmarks/bench_dmc.py --task cartpole_swingup --frames 6000 --preset debug  # CPU smoke run
 
-A wall-clock budget (--minutes) stops a run that has not reached --frames. Writes to --out:
+A wall-clock budget (--minutes) stops a run that has not reached --frames; with --resume, the next
+call (same --out, on the same machine: the replay stays there) goes on from the checkpoint, the
+replay and the summary, so 250K frames fit calls of 10 minutes. Writes to --out:
 scalars.csv (the trainer's log), curve.png (episode return over env frames, the published figure
 marked), summary.json (frames, wall time, throughput, the last episodes' returns, an evaluation
 of the final policy) and the final checkpoint.
@@ -122,6 +124,9 @@ def main(argv=None) -> dict:
     ap.add_argument('--eval-episodes', type=int, default=4)
     ap.add_argument('--checkpoint', action=argparse.BooleanOptionalAction, default=True,
                     help='save the final checkpoint into --out (a 12M one is ~150 MB)')
+    ap.add_argument('--resume', action='store_true',
+                    help="continue the run in --out (checkpoint, replay and summary; saves them again at the "
+                         "end): one run over several calls of a time-limited machine")
     ap.add_argument('--plot-only', action='store_true', help="redraw --out's curve.png and exit")
     ap.add_argument('--out', type=Path, default=ROOT / 'runs' / 'dmc')
     args = ap.parse_args(argv)
@@ -138,9 +143,13 @@ def main(argv=None) -> dict:
     cfg = make_config(args.preset, {'run.envs': args.envs, 'run.train_ratio': args.train_ratio,
                                     'run.seed': args.seed, 'run.log_every': 2000, 'run.save_every': 0,
                                     'run.cuda_graph': args.cuda_graph == 'on',
-                                    'run.compile': args.compile == 'on'})
+                                    'run.compile': args.compile == 'on', 'run.save_replay': args.resume})
     args.out.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(env, cfg, args.out, resume=False, device=device)
+    out_json = args.out / 'summary.json'
+    previous = json.loads(out_json.read_text()) if args.resume and out_json.exists() else {}
+    trainer = Trainer(env, cfg, args.out, resume=args.resume, device=device)
+    if args.resume and trainer.step and not previous:
+        sys.exit(f'{args.out} has a checkpoint but no summary.json to resume from')
     steps = args.frames // args.repeat                     # agent steps over all envs
     deadline = time.monotonic() + args.minutes * 60 if args.minutes else float('inf')
     summary = {'benchmark': f'DreamerV3 on dmc {args.task} (proprio)',
@@ -152,24 +161,27 @@ def main(argv=None) -> dict:
                'compile': cfg.run.compile and device.type == 'cuda',
                'published_250k_frames': PUBLISHED_250K.get(args.task),
                'command': ' '.join(['python', 'benchmarks/bench_dmc.py', *(argv or sys.argv[1:])])}
-    scores = []
+    # a resumed run goes on counting where its last call stopped (episodes in progress restart)
+    scores = list(previous.get('episode_returns', []))
+    prior_wall = float(previous.get('wall_s', 0.0))
+    summary['calls'] = int(previous.get('calls', 0)) + 1
     t0 = time.perf_counter()
-    out_json = args.out / 'summary.json'
     while trainer.step < steps and time.monotonic() < deadline:
         chunk = trainer.run(min(steps, trainer.step + 1000 * args.envs))
         scores += chunk['scores']
-        wall = time.perf_counter() - t0
+        wall = prior_wall + time.perf_counter() - t0
         recent = scores[-10:]
         summary.update(frames=trainer.step * args.repeat, updates=trainer.updates, episodes=len(scores),
                        wall_s=round(wall, 1), frames_per_s=round(trainer.step * args.repeat / wall, 1),
                        agent_steps_per_s=round(trainer.step / wall, 1),
                        last10_mean_return=round(float(np.mean(recent)), 1) if recent else None,
-                       best_return=round(float(max(scores)), 1) if scores else None)
+                       best_return=round(float(max(scores)), 1) if scores else None,
+                       episode_returns=[round(x, 1) for x in scores])
         out_json.write_text(json.dumps(summary, indent=2) + '\n')   # kept if a time limit stops the run
         print(f"{summary['frames']:7d} frames  {len(scores):4d} episodes  last-10 return "
               f"{summary['last10_mean_return']}  {summary['frames_per_s']} frames/s  "
               f"{trainer.updates} updates", flush=True)
-    if args.checkpoint:
+    if args.checkpoint or args.resume:
         trainer.save()
     try:
         plot(args.out, args.task, args.repeat)
