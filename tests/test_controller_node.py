@@ -460,7 +460,11 @@ def test_hostile_stream_against_the_simulator(ros_env, processes):
         end = test.poses[max(test.poses)].pose.position
         drift = np.linalg.norm([end.x - start_pose.x, end.y - start_pose.y, end.z - start_pose.z])
         assert drift < 2e-3, drift
-        assert np.abs(np.array(test.states[-1].velocity)).max() < 0.01
+        # and at rest: the hold damps out what moves it (the settling from the random start pose, a
+        # gravity re-sample), so the arm must come to rest soon, not at a fixed instant
+        def speed():
+            return float(np.abs(np.array(test.states[-1].velocity)).max())
+        assert test.spin_until(lambda: speed() < 0.01, 10.0), speed()
         sim_time = stamp_ns(test.states[-1].header.stamp) * 1e-9
         assert sim_time > 0.5
         print(f"hostile stream: {sent} commands, {len(efforts)} efforts, {sim_time:.2f} s sim time, drift {drift * 1e3:.3f} mm")
