@@ -53,8 +53,9 @@ def evaluate_agent(kind: str, args, checkpoint: str = "") -> list[dict]:
     """One episode per environment of `args.eval_episodes` environments, with one agent each (the
     policy node's agent: it holds its own recurrent state); the metrics at each episode's end."""
     env = ExcavationEnv(env_config(args, args.eval_episodes, args.seed + EVAL_SEED_OFFSET))
-    options = (lambda i: {"seed": i}) if kind == "dreamer" else (lambda i: {})
-    agents = [make_agent(kind, env.action_dim, checkpoint, **options(i)) for i in range(env.num_envs)]
+    # a DreamerV3 agent samples its latent: seed each one (the scripted agent is deterministic)
+    agents = [make_agent(kind, env.action_dim, checkpoint, **({"seed": i} if kind == "dreamer" else {}))
+              for i in range(env.num_envs)]
     env.reset()
     results: list[dict | None] = [None] * env.num_envs
     while any(r is None for r in results):
