@@ -44,15 +44,12 @@ if [[ -n "${STAGE_OLD:-}" ]]; then   # before minutes of packing, not after
 fi
 rm -rf "$STAGE" && mkdir -p "$STAGE/dl" "$STAGE/site" "$STAGE/c1" "$STAGE/c2"
 
-# the GPU machine runs CPython 3.12 on x86_64 manylinux
-python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
-  --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
-  -d "$STAGE/dl" "warp-lang==$WARP_VERSION" "$@"
+wheels=("warp-lang==$WARP_VERSION" "$@")
 if [[ -n "${STAGE_EXCAVATION:-}" ]]; then
   # the versions this tree's venv runs; the GPU machine has numpy, scipy, torch, matplotlib,
   # safetensors, tqdm and typing-extensions already (mujoco's viewer wheels are left out: nothing
   # here opens a window)
-  mapfile -t excavation < <("$PY" - <<'PYEOF'
+  mapfile -t -O "${#wheels[@]}" wheels < <("$PY" - <<'PYEOF'
 from importlib.metadata import version
 for name in ("mujoco", "mujoco-core", "pin", "libpinocchio", "coal", "libcoal", "eigenpy", "cmeel-boost",
              "cmeel-urdfdom", "cmeel-console-bridge", "cmeel-tinyxml2", "cmeel-assimp", "cmeel-zlib",
@@ -61,10 +58,11 @@ for name in ("mujoco", "mujoco-core", "pin", "libpinocchio", "coal", "libcoal", 
     print(f"{name}=={version(name)}")
 PYEOF
 )
-  python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
-    --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
-    --platform manylinux2014_x86_64 -d "$STAGE/dl" "${excavation[@]}"
 fi
+# the GPU machine runs CPython 3.12 on x86_64 manylinux
+python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+  --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
+  --platform manylinux2014_x86_64 -d "$STAGE/dl" "${wheels[@]}"
 for wheel in "$STAGE"/dl/*.whl; do
   "$PY" -m zipfile -e "$wheel" "$STAGE/site"
 done
