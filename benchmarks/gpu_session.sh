@@ -7,10 +7,11 @@
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
 # Parts: (1) granular, 16 envs x 100k, collapse and settled scenes, one- and two-step adaptive lists;
-# (2) both scenes on the staged old solver (.stage/old), for an A/B on one card (e4a473f's lists
-# serve one step each: it has no --neighbor-steps); (3) DreamerV3 training throughput
-# (paper_proprio, train ratio 256, compiled); (4) part 1 at the solver's default 4 iterations
-# (1 and 2 run 2: the A/B of 2026-12-13 did); (5) the granular tests on CUDA.
+# (2) the granular tests on CUDA (the cell grid has not run on a GPU before); (3) both scenes on the
+# staged old solver (.stage/old), for an A/B on one card (e4a473f's lists serve one step each: it
+# has no --neighbor-steps); (4) part 1 at the solver's default 4 iterations (1 and 3 run 2: the A/B
+# of 2026-12-13 did); (5) with DREAMER=1, DreamerV3 training throughput (paper_proprio, train ratio
+# 256, compiled; its training code is unchanged since the figures of 2026-12-12, so it is opt-in).
 # Exits 1 if any part failed (each part's failure is also in the log).
 # For a dry run on a CPU: DEVICE=cpu ENVS=2 PARTICLES=2000 STEPS=10 SITE=<site-packages> OUT=/tmp/o
 set -uo pipefail
@@ -36,23 +37,23 @@ B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --lists a
 part "granular, this solver"
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --iterations 2 --scene collapse settled --neighbor-steps 1 2 \
   --out "$OUT/granular_new.json"; check "granular, this solver"
+part "granular tests"
+PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
+check "granular tests"
 if [[ -d .stage/old ]]; then
   part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null))"
   # its benchmark puts its own regolith_sim first on the path
   PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --iterations 2 --scene collapse settled \
     --out "$OUT/granular_old.json"; check "granular, old solver"
 fi
-if [[ $DEVICE == cuda* ]]; then
+part "granular, this solver, the default 4 iterations"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 2 \
+  --out "$OUT/granular_new_default_iterations.json"; check "granular, default iterations"
+if [[ $DEVICE == cuda* && -n ${DREAMER:-} ]]; then
   part "DreamerV3 training throughput"
   PYTHONPATH=$new_path python benchmarks/bench_dreamer.py --device cuda --parts throughput --variants compiled \
     --seconds 15 --out "$OUT/dreamer_throughput.json"; check "DreamerV3 throughput"
 fi
-part "granular, this solver, the default 4 iterations"
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 2 \
-  --out "$OUT/granular_new_default_iterations.json"; check "granular, default iterations"
-part "granular tests"
-PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
-check "granular tests"
 part "done"
 if (( ${#failed[@]} )); then
   printf '== failed parts: %s\n' "${failed[*]}"
