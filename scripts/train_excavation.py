@@ -32,7 +32,7 @@ for package in ("regolith_sim", "regolith_osc_controller", "regolith_policy"):
     sys.path.insert(0, str(ROOT / package))   # runnable without the ROS workspace overlay
 
 from regolith_policy.agents import make_agent  # noqa: E402
-from regolith_policy.env import EnvConfig, ExcavationEnv  # noqa: E402
+from regolith_policy.env import REWARD_TERMS, EnvConfig, ExcavationEnv  # noqa: E402
 from regolith_sim.granular import GranularConfig  # noqa: E402
 from regolith_sim.simulation import SimConfig  # noqa: E402
 from regolith_sim.task import TaskConfig  # noqa: E402
@@ -58,12 +58,22 @@ def evaluate_agent(kind: str, args, checkpoint: str = "") -> list[dict]:
               for i in range(env.num_envs)]
     env.reset()
     results: list[dict | None] = [None] * env.num_envs
+    # the episode's return and each reward term's sum: whether the reward ranks the agents as the
+    # metrics do (what the training optimizes is the return, not the metrics)
+    returns = np.zeros(env.num_envs)
+    term_sums = {name: np.zeros(env.num_envs) for name in REWARD_TERMS}
     while any(r is None for r in results):
         actions = np.stack([agent.act(env.agent_observation(i)) for i, agent in enumerate(agents)])
         obs = env.step(actions)
+        running = np.array([r is None for r in results])
+        returns += np.where(running, obs["reward"], 0.0)
+        for name, total in term_sums.items():
+            total += np.where(running, obs[f"log/{name}"], 0.0)
         for i in np.flatnonzero(obs["is_last"]):
             if results[i] is None:
                 results[i] = {key: float(env.infos[i][key]) for key in METRICS}
+                results[i]["return"] = round(float(returns[i]), 3)
+                results[i]["reward_terms"] = {name: round(float(t[i]), 3) for name, t in term_sums.items()}
     return results
 
 
@@ -75,6 +85,8 @@ def compare(trained: list[dict], scripted: list[dict]) -> dict:
         out[key] = {"dreamer": a, "scripted": b, "better": better,
                     "dreamer_wins": a > b if better == "higher" else a < b}
     out["beats_scripted"] = all(v["dreamer_wins"] for v in out.values() if isinstance(v, dict))
+    out["return"] = {"dreamer": float(np.mean([r["return"] for r in trained])),
+                     "scripted": float(np.mean([r["return"] for r in scripted]))}
     return out
 
 
