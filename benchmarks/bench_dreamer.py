@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT / 'regolith_policy'))   # runnable without the ROS w
 
 from regolith_policy.dreamer import (PAPER_SPACES, Policy, Trainer, make_config,  # noqa: E402
                                      memory_report, parameter_counts)
+from regolith_policy.dreamer.agent import UPDATE_PHASES  # noqa: E402
 from regolith_policy.dreamer.int8 import cpu_flags  # noqa: E402
 
 RESULTS = ROOT / 'benchmarks' / 'results'
@@ -212,7 +213,27 @@ def profile_update(preset: str, device: torch.device, variant: str, updates: int
     top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:12]
     return {'wall_ms_per_update': round(wall_ms, 2), 'gpu_busy_ms_per_update': round(busy_ms, 2),
             'kernels_per_update': round(len(kernels) / updates),
+            'phases_ms': phase_times(prof.events(), updates, device.type == 'cuda', busy_ms),
             'top_kernels': [{'name': n, 'ms': round(t, 3), 'launches': round(c)} for n, (t, c) in top]}
+
+
+def phase_times(events, updates: int, cuda: bool, busy_ms: float) -> dict:
+    """Milliseconds per update in each of the agent's UPDATE_PHASES: on CUDA the GPU time of the
+    kernels each phase's range launched, on a CPU the range's CPU time. The backward pass runs in
+    the autograd engine's own thread on CUDA, outside its range: there it is the GPU time that the
+    other phases leave (`derived`). Ranges recorded inside a CUDA graph capture replay without
+    them: a graphed variant reports none (profile the eager or a compiled one)."""
+    times = dict.fromkeys(UPDATE_PHASES, 0.0)
+    for e in events:
+        if e.name in times:
+            times[e.name] += (e.device_time_total if cuda else e.cpu_time_total) / 1e3 / updates
+    out = {name.split('/', 1)[1]: round(ms, 3) for name, ms in times.items()}
+    if not any(out.values()):
+        return {}
+    if cuda:
+        out['backward'] = round(busy_ms - sum(v for k, v in out.items() if k != 'backward'), 3)
+        out['derived'] = ['backward']
+    return out
 
 
 def learn_check(device: torch.device, variant: str, steps: int) -> dict:
@@ -359,6 +380,9 @@ def main(argv=None):
             print(f"profile {preset} {v}: {r.get('wall_ms_per_update')} ms/update wall, GPU busy "
                   f"{r.get('gpu_busy_ms_per_update')} ms, {r.get('kernels_per_update')} kernels "
                   f"{r.get('error', '')}", flush=True)
+            if r.get('phases_ms'):
+                print('    phases (ms per update): ' + ', '.join(
+                    f'{k} {v}' for k, v in r['phases_ms'].items() if k != 'derived'))
             for k in r.get('top_kernels', [])[:8]:
                 print(f"    {k['ms']:8.3f} ms  {k['launches']:5d}x  {k['name']}")
 

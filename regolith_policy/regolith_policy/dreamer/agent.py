@@ -35,6 +35,13 @@ from .networks import MLP, ConvDecoder, ConvEncoder, Linear
 from .optim import LaProp
 from .rssm import RSSM
 
+# Profiler ranges of an update's phases (bench_dreamer --parts profile sums the kernels in each);
+# a range costs about a microsecond when no profiler runs. On CUDA the backward pass runs in the
+# autograd engine's thread, outside these ranges: the profile reports it as what the ranges leave.
+UPDATE_PHASES = ('update/world_model', 'update/imagine', 'update/actor_critic', 'update/backward',
+                 'update/optimizer')
+phase = torch.profiler.record_function
+
 FLAGS = ('reward', 'is_first', 'is_last', 'is_terminal')
 
 
@@ -506,11 +513,13 @@ class Agent(Policy):
         self.opt.zero_grad(set_to_none=True)
         with self.autocast(graph):
             loss, metrics, latents = self.loss(data)
-        loss.backward()
-        metrics.update({f'opt/{k}': v for k, v in self.opt.step().items()})
-        with torch.no_grad():  # slow critic: EMA of the critic, once per update
-            torch._foreach_lerp_(list(self.slow_critic.parameters()),
-                                 list(self.critic.parameters()), self.config.loss.slow_rate)
+        with phase('update/backward'):
+            loss.backward()
+        with phase('update/optimizer'):
+            metrics.update({f'opt/{k}': v for k, v in self.opt.step().items()})
+            with torch.no_grad():  # slow critic: EMA of the critic, once per update
+                torch._foreach_lerp_(list(self.slow_critic.parameters()),
+                                     list(self.critic.parameters()), self.config.loss.slow_rate)
         if self._metric_names is None:
             self._metric_names = list(metrics)
         stacked = torch.stack([metrics[k].detach().float().reshape(()) for k in self._metric_names])
@@ -538,53 +547,55 @@ class Agent(Policy):
         losses, metrics = {}, {}
 
         # World model.
-        embed = self.net.enc(obs, (B, T))                                            # (B, T, E)
-        post = dyn.observe(state, embed, prev_action, is_first)
-        prior_logits = dyn.prior(post['deter'])                                   # (B, T, S, C)
-        losses['dyn'], losses['rep'], mets = dyn.kl_losses(post['logits'], prior_logits,
-                                                           L.free_nats)
-        metrics.update({f'wm/{k}': v for k, v in mets.items()})
-        feat = RSSM.feat(post['deter'], post['stoch'])                                # (B, T, F)
-        rec = self.dec.loss(feat, obs)
-        metrics.update({f'loss/rec/{k}': v.mean() for k, v in rec.items()})
-        losses['rec'] = sum(rec.values())
-        rew_dist = self.rew(feat)
-        losses['rew'] = rew_dist.loss(reward)
-        con_target = (~is_terminal).float() * (1.0 - 1.0 / L.horizon)
-        losses['con'] = self.con(feat).loss(con_target)
+        with phase('update/world_model'):
+            embed = self.net.enc(obs, (B, T))                                            # (B, T, E)
+            post = dyn.observe(state, embed, prev_action, is_first)
+            prior_logits = dyn.prior(post['deter'])                                   # (B, T, S, C)
+            losses['dyn'], losses['rep'], mets = dyn.kl_losses(post['logits'], prior_logits,
+                                                               L.free_nats)
+            metrics.update({f'wm/{k}': v for k, v in mets.items()})
+            feat = RSSM.feat(post['deter'], post['stoch'])                                # (B, T, F)
+            rec = self.dec.loss(feat, obs)
+            metrics.update({f'loss/rec/{k}': v.mean() for k, v in rec.items()})
+            losses['rec'] = sum(rec.values())
+            rew_dist = self.rew(feat)
+            losses['rew'] = rew_dist.loss(reward)
+            con_target = (~is_terminal).float() * (1.0 - 1.0 / L.horizon)
+            losses['con'] = self.con(feat).loss(con_target)
 
         # Imagination from all B * T posterior states (no gradient into the world model).
         N, H = B * T, L.imag_length
         start = {'deter': post['deter'].detach().reshape(N, -1),
                  'stoch': post['stoch'].detach().reshape(N, dyn.stoch, dyn.classes)}
-        with torch.no_grad():
+        with phase('update/imagine'), torch.no_grad():
             traj, actions = dyn.imagine(start, lambda f: self.net.actor(f).sample(), H)
             img_feat = RSSM.feat(traj['deter'], traj['stoch'])                      # (N, H+1, F)
             img_rew = self.rew(img_feat).pred()                                       # (N, H+1)
             img_con = self.con(img_feat).prob()
             slow_val = self.slow_critic(img_feat).pred()
-        critic = self.critic(img_feat)
-        val = critic.pred().detach()
-        ret = lambda_return(torch.zeros_like(img_con), 1.0 - img_con, img_rew, val, 1.0, L.lam)
-        weight = torch.cumprod(img_con, 1)                      # (N, H+1) probability to be alive
-        scale = self.retnorm.update(ret)
-        adv = (ret - val[:, :-1]) / scale                                                # (N, H)
-        pi = self.net.actor(img_feat[:, :-1])
-        logp, ent = pi.log_prob(actions[:, :-1]), pi.entropy()
-        losses['policy'] = weight[:, :-1] * -(logp * adv.detach() + L.actent * ent)
-        value_dist = TwoHot(critic.logits[:, :-1], critic.bins)
-        losses['value'] = weight[:, :-1] * (value_dist.loss(ret)
-                                            + L.slowreg * value_dist.loss(slow_val[:, :-1]))
+        with phase('update/actor_critic'):
+            critic = self.critic(img_feat)
+            val = critic.pred().detach()
+            ret = lambda_return(torch.zeros_like(img_con), 1.0 - img_con, img_rew, val, 1.0, L.lam)
+            weight = torch.cumprod(img_con, 1)                      # (N, H+1) probability to be alive
+            scale = self.retnorm.update(ret)
+            adv = (ret - val[:, :-1]) / scale                                                # (N, H)
+            pi = self.net.actor(img_feat[:, :-1])
+            logp, ent = pi.log_prob(actions[:, :-1]), pi.entropy()
+            losses['policy'] = weight[:, :-1] * -(logp * adv.detach() + L.actent * ent)
+            value_dist = TwoHot(critic.logits[:, :-1], critic.bins)
+            losses['value'] = weight[:, :-1] * (value_dist.loss(ret)
+                                                + L.slowreg * value_dist.loss(slow_val[:, :-1]))
 
-        # Replay value loss on the real sequence, bootstrapped from the imagination returns.
-        boot = ret[:, 0].reshape(B, T)
-        rv = self.critic(feat)
-        with torch.no_grad():
-            slow_rv = self.slow_critic(feat).pred()
-        rret = lambda_return(is_last, is_terminal, reward, boot, 1.0 - 1.0 / L.horizon, L.lam)
-        rv_dist = TwoHot(rv.logits[:, :-1], rv.bins)
-        losses['repval'] = (~is_last[:, :-1]).float() * (
-            rv_dist.loss(rret) + L.slowreg * rv_dist.loss(slow_rv[:, :-1]))
+            # Replay value loss on the real sequence, bootstrapped from the imagination returns.
+            boot = ret[:, 0].reshape(B, T)
+            rv = self.critic(feat)
+            with torch.no_grad():
+                slow_rv = self.slow_critic(feat).pred()
+            rret = lambda_return(is_last, is_terminal, reward, boot, 1.0 - 1.0 / L.horizon, L.lam)
+            rv_dist = TwoHot(rv.logits[:, :-1], rv.bins)
+            losses['repval'] = (~is_last[:, :-1]).float() * (
+                rv_dist.loss(rret) + L.slowreg * rv_dist.loss(slow_rv[:, :-1]))
 
         scales = {'dyn': L.dyn, 'rep': L.rep, 'rec': L.rec, 'rew': L.rew, 'con': L.con,
                   'policy': L.policy, 'value': L.value, 'repval': L.repval}
