@@ -203,7 +203,13 @@ def profile_update(preset: str, device: torch.device, variant: str, updates: int
                 trainer.agent.train(batch, trainer.replay)
             sync(device)
         wall_ms = (time.perf_counter() - t0) / updates * 1e3
-    kernels = [e for e in prof.events() if e.device_type.name == 'CUDA']
+    events = prof.events()
+    # A CPU-side range (record_function, the optimizer's step) also appears on the GPU timeline as
+    # a span from its first kernel to its last: count kernels, not those spans (2026-12-21's H100
+    # profile did, see dreamer_cuda_profile.json's note).
+    ranges = annotation_names(events)
+    kernels = [e for e in events if e.device_type.name == 'CUDA' and e.name not in ranges
+               and not getattr(e, 'is_user_annotation', False)]
     busy_ms = sum(e.device_time for e in kernels) / 1e3 / updates
     by_name: dict[str, list] = {}
     for e in kernels:
@@ -213,8 +219,14 @@ def profile_update(preset: str, device: torch.device, variant: str, updates: int
     top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:12]
     return {'wall_ms_per_update': round(wall_ms, 2), 'gpu_busy_ms_per_update': round(busy_ms, 2),
             'kernels_per_update': round(len(kernels) / updates),
-            'phases_ms': phase_times(prof.events(), updates, device.type == 'cuda', busy_ms),
+            'phases_ms': phase_times(events, updates, device.type == 'cuda', busy_ms),
             'top_kernels': [{'name': n, 'ms': round(t, 3), 'launches': round(c)} for n, (t, c) in top]}
+
+
+def annotation_names(events) -> set[str]:
+    """Names of the CPU-side user ranges: the agent's phases and torch's own (Optimizer.step#...)."""
+    return {e.name for e in events if e.device_type.name == 'CPU' and getattr(e, 'is_user_annotation', False)
+            } | set(UPDATE_PHASES)
 
 
 def phase_times(events, updates: int, cuda: bool, busy_ms: float) -> dict:
@@ -223,10 +235,16 @@ def phase_times(events, updates: int, cuda: bool, busy_ms: float) -> dict:
     the autograd engine's own thread on CUDA, outside its range: there it is the GPU time that the
     other phases leave (`derived`). Ranges recorded inside a CUDA graph capture replay without
     them: a graphed variant reports none (profile the eager or a compiled one)."""
+    ranges = annotation_names(events)
+
+    def kernel_us(e):   # the kernels under e, without the GPU-side spans of e or the ranges in it
+        return (sum(k.duration for k in e.kernels if k.name not in ranges)
+                + sum(kernel_us(c) for c in e.cpu_children))
+
     times = dict.fromkeys(UPDATE_PHASES, 0.0)
     for e in events:
-        if e.name in times:
-            times[e.name] += (e.device_time_total if cuda else e.cpu_time_total) / 1e3 / updates
+        if e.name in times and e.device_type.name == 'CPU':
+            times[e.name] += (kernel_us(e) if cuda else e.cpu_time_total) / 1e3 / updates
     out = {name.split('/', 1)[1]: round(ms, 3) for name, ms in times.items()}
     if not any(out.values()):
         return {}
