@@ -102,6 +102,28 @@ def test_particle_resting_on_a_fixed_particle(mu, tilt_deg, sticks):
     assert (moved < 1e-5) == sticks
 
 
+def test_a_slowly_starting_slide_is_not_put_to_sleep():
+    """At 3 substeps x 2 iterations the particle above, on a 25 deg contact with mu 0.3, gains less
+    than the sleep speed in its first substep: put back at once (sleep_substeps 1) it never slides,
+    while a few slow substeps in a row before sleeping let it start."""
+    def moved(sleep_substeps):
+        solver = solver_with(2, flat_terrain(z=-1.0), substeps=3, iterations=2, sleep_substeps=sleep_substeps)
+        solver.set_material(1500.0, 0.3, 0.0)
+        tilt = np.radians(25)
+        base = np.array([0.5, 0.0, 0.0])
+        top = base + 2 * solver.config.radius * np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+        solver.set_state(np.array([base, top]))
+        inv_mass = solver.inv_mass.numpy()
+        inv_mass[0] = 0.0
+        solver.inv_mass.assign(inv_mass)
+        for _ in range(125):
+            solver.step(DT)
+        return np.linalg.norm(solver.positions()[0, 1] - top)
+
+    assert moved(1) < 1e-5                                       # the old rule: stuck
+    assert moved(GranularConfig.sleep_substeps) > 10 * GranularConfig.radius   # slid off the fixed one
+
+
 # ------------------------------------------------------------------------------ piles
 def flank_angle(positions, center=(0.5, 0.0), ground=-0.15, band=0.02, bin_width=0.008):
     """Slope of the pile's flanks along x (a slice |y - cy| < band), fitted between 20% and 80% of

@@ -20,10 +20,10 @@ Each physics step is split into `substeps`. Per substep of length h:
          as a signed distance field), projected per particle. The tool is kinematic during the
          substeps (it moves with the MuJoCo body's velocity); every correction it applies is an
          impulse m dx / h on the particle, and minus that impulse goes to the tool.
-  4. velocities:   v = (x - x_prev) / h; a particle slower than `sleep_speed` that rests on other
-                   particles and does not touch the tool is put back where it was (sleeping, Macklin
-                   2014, 4.5), which stops the slow creep of a Jacobi-solved pile; free-flying particles
-                   and particles the tool pushes never sleep
+  4. velocities:   v = (x - x_prev) / h; a particle slower than `sleep_speed` for `sleep_substeps`
+                   substeps in a row that rests on other particles and does not touch the tool is put
+                   back where it was (sleeping, Macklin 2014, 4.5), which stops the slow creep of a
+                   Jacobi-solved pile; free-flying particles and particles the tool pushes never sleep
 
 Friction at position level (Macklin 2014, eq. 24): with penetration d and relative tangential
 displacement dt over the substep, remove dt entirely if |dt| < mu_s d (static), else remove
@@ -73,6 +73,10 @@ class GranularConfig:
     # the Jacobi solve leaves slightly unresolved (jitter of order |g| h) do. Sleeping withholds a
     # little weight from what lies below (0.4: about 1.5% in a held scoop; 0.5: 4%), so it stays low.
     sleep_threshold: float = 0.4
+    # Substeps in a row a particle must be that slow before it sleeps: a slide that starts slowly
+    # gains less than the threshold in its first substeps and, put back each time, would never start
+    # (at 3 substeps x 2 iterations a particle on a 25 deg incline with mu 0.3 did; 1 = at once).
+    sleep_substeps: int = 4
     max_speed: float = 4.0  # m/s, and never more than 0.9 r per substep
     shape_restitution: float = 0.0  # position-based contacts: perfectly inelastic
     # Cells per axis of each environment's (periodic) cell grid; 0: 128 on CUDA, 64 on CPU, halved
@@ -611,7 +615,7 @@ def _update_velocities(x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec
                        v: wp.array(dtype=wp.vec3), dx: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=float),
                        contacts: wp.array(dtype=wp.int32), touches_tool: wp.array(dtype=wp.int32),
                        gravity: wp.array(dtype=wp.vec3), n_per_env: int, h: float, sleep_threshold: float,
-                       max_speed: float):
+                       sleep_substeps: int, slow_substeps: wp.array(dtype=wp.int32), max_speed: float):
     i = wp.tid()
     if inv_mass[i] == 0.0:
         v[i] = wp.vec3()
@@ -622,10 +626,15 @@ def _update_velocities(x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec
     speed = wp.length(vi)
     sleep_speed = sleep_threshold * wp.length(gravity[i // n_per_env]) * h
     if speed < sleep_speed and contacts[i] > 0 and touches_tool[i] == 0:
-        x[i] = x_prev[i]
-        vi = wp.vec3()
-    elif speed > max_speed:
-        vi = vi * (max_speed / speed)
+        slow = wp.min(slow_substeps[i] + 1, sleep_substeps)
+        slow_substeps[i] = slow
+        if slow >= sleep_substeps:
+            x[i] = x_prev[i]
+            vi = wp.vec3()
+    else:
+        slow_substeps[i] = 0
+        if speed > max_speed:
+            vi = vi * (max_speed / speed)
     v[i] = vi
 
 
@@ -732,6 +741,7 @@ class GranularSolver:
         self.approach = wp.zeros(n, dtype=float, device=dev)
         self.query_radius = wp.zeros(n, dtype=float, device=dev)
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
+        self.slow_substeps = wp.zeros(n, dtype=wp.int32, device=dev)   # toward sleep_substeps
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
         # the captured physics steps (CUDA), by (dt, the steps its list build serves, 0: no build);
@@ -876,6 +886,7 @@ class GranularSolver:
         self.x_prev.assign(positions)
         vel = np.zeros_like(positions) if velocities is None else np.asarray(velocities, np.float32).reshape(-1, 3)
         self.v.assign(vel)
+        self.slow_substeps.zero_()
         self._lists_valid = False
         self._counts_valid = False
 
@@ -889,6 +900,8 @@ class GranularSolver:
         for dest, src in ((self.x, positions), (self.x_prev, positions), (self.v, vel)):
             wp.copy(dest, wp.array(src, dtype=wp.vec3, device=self.device), dest_offset=offset,
                     count=self.n_per_env)
+        wp.copy(self.slow_substeps, wp.zeros(self.n_per_env, dtype=wp.int32, device=self.device),
+                dest_offset=offset, count=self.n_per_env)
         self._lists_valid = False
         self._counts_valid = False
 
@@ -1039,7 +1052,7 @@ class GranularSolver:
                         self.tool_angular_impulse, self.touches_tool, self.dx, self.delta])
             record(_update_velocities, [self.x, self.x_prev, self.v, self.dx, self.inv_mass, counts_prev,
                                         self.touches_tool, self.gravity, self.n_per_env, h, cfg.sleep_threshold,
-                                        cfg.max_speed])
+                                        cfg.sleep_substeps, self.slow_substeps, cfg.max_speed])
         # where the latest counts are after a whole step (the next step reads self.counts_prev)
         self._end_counts = (counts, counts_prev)
         return launches
