@@ -219,7 +219,7 @@ def profile_update(preset: str, device: torch.device, variant: str, updates: int
     top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:12]
     return {'wall_ms_per_update': round(wall_ms, 2), 'gpu_busy_ms_per_update': round(busy_ms, 2),
             'kernels_per_update': round(len(kernels) / updates),
-            'phases_ms': phase_times(events, updates, device.type == 'cuda', busy_ms),
+            'phases_ms': phase_times(events, ranges, updates, device.type == 'cuda', busy_ms),
             'top_kernels': [{'name': n, 'ms': round(t, 3), 'launches': round(c)} for n, (t, c) in top]}
 
 
@@ -229,14 +229,13 @@ def annotation_names(events) -> set[str]:
             } | set(UPDATE_PHASES)
 
 
-def phase_times(events, updates: int, cuda: bool, busy_ms: float) -> dict:
+def phase_times(events, ranges: set[str], updates: int, cuda: bool, busy_ms: float) -> dict:
     """Milliseconds per update in each of the agent's UPDATE_PHASES: on CUDA the GPU time of the
     kernels each phase's range launched, on a CPU the range's CPU time. The backward pass runs in
     the autograd engine's own thread on CUDA, outside its range: there it is the GPU time that the
     other phases leave (`derived`). Ranges recorded inside a CUDA graph capture replay without
-    them: a graphed variant reports none (profile the eager or a compiled one)."""
-    ranges = annotation_names(events)
-
+    them: a graphed variant reports none (profile the eager or a compiled one). `ranges`: the
+    annotation_names of `events`."""
     def kernel_us(e):   # the kernels under e, without the GPU-side spans of e or the ranges in it
         return (sum(k.duration for k in e.kernels if k.name not in ranges)
                 + sum(kernel_us(c) for c in e.cpu_children))
