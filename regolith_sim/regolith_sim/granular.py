@@ -900,7 +900,8 @@ class GranularSolver:
         for dest, src in ((self.x, positions), (self.x_prev, positions), (self.v, vel)):
             wp.copy(dest, wp.array(src, dtype=wp.vec3, device=self.device), dest_offset=offset,
                     count=self.n_per_env)
-        self.slow_substeps[offset:offset + self.n_per_env].zero_()
+        wp.copy(self.slow_substeps, wp.zeros(self.n_per_env, dtype=wp.int32, device=self.device),
+                dest_offset=offset, count=self.n_per_env)
         self._lists_valid = False
         self._counts_valid = False
 
