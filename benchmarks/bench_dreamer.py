@@ -216,7 +216,7 @@ def profile_update(preset: str, device: torch.device, variant: str, updates: int
         entry = by_name.setdefault(e.name[:90], [0.0, 0])
         entry[0] += e.device_time / 1e3 / updates
         entry[1] += 1 / updates
-    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:12]
+    top = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:25]
     return {'wall_ms_per_update': round(wall_ms, 2), 'gpu_busy_ms_per_update': round(busy_ms, 2),
             'kernels_per_update': round(len(kernels) / updates),
             'phases_ms': phase_times(events, ranges, updates, device.type == 'cuda', busy_ms),

@@ -234,6 +234,52 @@ def test_init_std_zero_heads_and_rmsnorm():
     assert head.std().item() == pytest.approx(0.01 * math.sqrt(1 / head.shape[1]), rel=0.15)
 
 
+def test_sequence_loops_cast_their_step_weights_once_under_autocast():
+    """observe() under autocast without its cache (as inside a CUDA graph capture) casts the step
+    weights once for the whole sequence instead of once per step, with the same values; the
+    weight gradients agree with per-step casts up to bf16 summation (they sum in bf16, then cast)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+    m = tiny_config().model
+    torch.manual_seed(0)
+    rssm = RSSM(m, 8, 3)
+    B, T = 4, 6
+    embed, act = torch.randn(B, T, 8), torch.randn(B, T, 3)
+    first = torch.zeros(B, T, dtype=torch.bool)
+    shape = tuple(rssm.dynhid.weight.shape)
+
+    class CountCasts(TorchDispatchMode):
+        casts = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func is torch.ops.aten._to_copy.default and tuple(args[0].shape) == shape:
+                CountCasts.casts += 1
+            return func(*args, **(kwargs or {}))
+
+    def run(cast_once):
+        rssm.zero_grad()
+        CountCasts.casts = 0
+        torch.manual_seed(1)
+        with torch.autocast('cpu', dtype=torch.bfloat16, cache_enabled=False):
+            if not cast_once:
+                rssm.loop_weights = lambda names: {}
+            with CountCasts():
+                post = rssm.observe(rssm.initial(B), embed, act, first)
+            rssm.__dict__.pop('loop_weights', None)
+            loss = post['deter'].float().square().mean() + post['logits'].float().square().mean()
+        loss.backward()
+        return post, rssm.dynhid.weight.grad.clone(), CountCasts.casts
+
+    once, grad_once, casts_once = run(True)
+    every, grad_every, casts_every = run(False)
+    assert casts_every == T and casts_once == 1
+    assert torch.equal(once['deter'], every['deter']) and torch.equal(once['logits'], every['logits'])
+    assert grad_once.abs().max() > 0
+    err = (grad_once - grad_every).norm() / grad_every.norm()
+    assert err < 0.02, err
+    # Without autocast there is nothing to cast.
+    assert rssm.loop_weights(('dynhid',)) == {}
+
+
 def test_block_gru_shapes_and_reset_on_is_first():
     cfg = tiny_config()
     m = cfg.model

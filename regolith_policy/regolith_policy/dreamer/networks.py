@@ -46,10 +46,16 @@ class RMSNorm(nn.Module):
 
 
 class Linear(nn.Linear):
+    """`weight`, where given, replaces the layer's own (a copy cast once for a loop, see
+    RSSM.loop_weights)."""
+
     def __init__(self, inp: int, out: int, outscale: float = 1.0):
         super().__init__(inp, out)
         trunc_normal_(self.weight, inp, outscale)
         nn.init.zeros_(self.bias)
+
+    def forward(self, x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+        return F.linear(x, self.weight if weight is None else weight, self.bias)
 
 
 class BlockLinear(nn.Module):
@@ -64,10 +70,10 @@ class BlockLinear(nn.Module):
         self.bias = nn.Parameter(torch.zeros(out))
         trunc_normal_(self.weight, inp, outscale)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
         lead = x.shape[:-1]
         x = x.reshape(-1, self.blocks, x.shape[-1] // self.blocks).transpose(0, 1)  # (G, n, I)
-        y = torch.bmm(x, self.weight).transpose(0, 1)                                  # (n, G, O)
+        y = torch.bmm(x, self.weight if weight is None else weight).transpose(0, 1)    # (n, G, O)
         return y.reshape(*lead, -1) + self.bias.to(y.dtype)
 
 
@@ -76,6 +82,10 @@ class Block(nn.Sequential):
 
     def __init__(self, inp: int, out: int, eps: float = 1e-4):
         super().__init__(Linear(inp, out), RMSNorm(out, eps), nn.SiLU())
+
+    def forward(self, x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+        x = self[0](x) if weight is None else self[0](x, weight)   # an int8 layer takes no weight
+        return self[2](self[1](x))
 
 
 class MLP(nn.Sequential):

@@ -9,6 +9,9 @@ Where `is_first`, deter, stoch and the previous action are zeroed before the ste
 that crosses an episode boundary starts the new episode from the initial state. The state is a
 plain dict {'deter': (B, D), 'stoch': (B, S, C)}; nothing is hidden in the module.
 Shapes follow the legend in `dreamer/__init__.py`.
+
+The sequence loops (observe, imagine) cast the steps' matrix weights to the autocast dtype once per
+loop instead of once per step (`loop_weights`); see there why.
 """
 
 from __future__ import annotations
@@ -20,6 +23,10 @@ import torch.nn.functional as F
 from .config import ModelConfig
 from .distributions import OneHotDist
 from .networks import Block, BlockLinear, Linear, RMSNorm
+
+CORE_LAYERS = ('dynin0', 'dynin1', 'dynin2', 'dynhid', 'dyngru')
+OBS_LAYERS = CORE_LAYERS + ('obs_block', 'obs_logits')
+IMG_LAYERS = CORE_LAYERS + ('prior_blocks.0', 'prior_blocks.1', 'prior_logits')
 
 
 class RSSM(nn.Module):
@@ -62,39 +69,67 @@ class RSSM(nn.Module):
 
     # --- one step --------------------------------------------------------------------------------
 
-    def core(self, deter, stoch, action):
-        """Block GRU: (B, D), (B, S, C), (B, A) -> (B, D)."""
+    def loop_weights(self, names: tuple) -> dict:
+        """The matrix weights of the layers `names` cast to the autocast dtype, for a loop that
+        applies them at every step; {} where autocast is off or a layer has no plain weight (int8).
+        Autocast casts a weight at every use unless its cache is on, and inside a CUDA graph
+        capture it must be off: per update that is 64 + 15 casts of paper_proprio's ~44M step
+        weights, and backward 64 float32 weight gradients, each added into the last. Cast once
+        here, the steps' weight gradients sum in the compute dtype and are cast back once, as
+        autocast's own cache does eagerly. Values are the same as per-step casts."""
+        device = self.obs_logits.weight.device.type
+        if not torch.is_autocast_enabled(device):
+            return {}
+        dtype = torch.get_autocast_dtype(device)
+        out = {}
+        for name in names:
+            layer = self.get_submodule(name)
+            linear = layer[0] if isinstance(layer, Block) else layer
+            if not isinstance(linear, (Linear, BlockLinear)):
+                return {}
+            out[name] = linear.weight.to(dtype)
+        return out
+
+    def core(self, deter, stoch, action, w=None):
+        """Block GRU: (B, D), (B, S, C), (B, A) -> (B, D); `w` from loop_weights, or None."""
         B, G = deter.shape[0], self.blocks
+        w = w or {}
         action = action / action.abs().clamp(min=1.0).detach()
-        x = torch.cat([self.dynin0(deter), self.dynin1(stoch.flatten(1)), self.dynin2(action)], -1)
+        x = torch.cat([self.dynin0(deter, w.get('dynin0')), self.dynin1(stoch.flatten(1), w.get('dynin1')),
+                       self.dynin2(action, w.get('dynin2'))], -1)
         x = torch.cat([deter.reshape(B, G, -1).to(x.dtype), x[:, None].expand(B, G, -1)], -1)
-        x = F.silu(self.dynnorm(self.dynhid(x.reshape(B, -1))))                       # (B, D)
-        gates = self.dyngru(x).float().reshape(B, G, 3, -1)                      # (B, G, 3, D/G)
+        x = F.silu(self.dynnorm(self.dynhid(x.reshape(B, -1), w.get('dynhid'))))     # (B, D)
+        gates = self.dyngru(x, w.get('dyngru')).float().reshape(B, G, 3, -1)     # (B, G, 3, D/G)
         reset, cand, update = (gates[:, :, i].reshape(B, -1) for i in range(3))
         reset = torch.sigmoid(reset)
         cand = torch.tanh(reset * cand)
         update = torch.sigmoid(update - 1.0)     # biased towards keeping the old state
         return update * cand + (1.0 - update) * deter.float()
 
-    def obs_step(self, deter, stoch, action, embed, is_first):
+    def obs_step(self, deter, stoch, action, embed, is_first, w=None):
         """Posterior step: previous state, previous action (B, A), embed (B, E), is_first (B,)
-        -> deter (B, D), stoch sample (B, S, C), posterior logits (B, S, C)."""
+        -> deter (B, D), stoch sample (B, S, C), posterior logits (B, S, C). `w`: loop_weights
+        of OBS_LAYERS, or None."""
+        w = w or {}
         keep = (~is_first).to(deter.dtype)[:, None]
         deter, stoch, action = deter * keep, stoch * keep[..., None], action * keep
-        deter = self.core(deter, stoch, action)
-        x = self.obs_block(torch.cat([deter.to(embed.dtype), embed], -1))
-        logits = self.obs_logits(x).float().reshape(-1, self.stoch, self.classes)
+        deter = self.core(deter, stoch, action, w)
+        x = self.obs_block(torch.cat([deter.to(embed.dtype), embed], -1), w.get('obs_block'))
+        logits = self.obs_logits(x, w.get('obs_logits')).float().reshape(-1, self.stoch, self.classes)
         return deter, OneHotDist(logits, self.unimix).sample(), logits
 
-    def img_step(self, deter, stoch, action):
-        """Prior step: (B, D), (B, S, C), (B, A) -> deter, stoch sample, prior logits."""
-        deter = self.core(deter, stoch, action)
-        logits = self.prior(deter)
+    def img_step(self, deter, stoch, action, w=None):
+        """Prior step: (B, D), (B, S, C), (B, A) -> deter, stoch sample, prior logits. `w`:
+        loop_weights of IMG_LAYERS, or None."""
+        deter = self.core(deter, stoch, action, w)
+        logits = self.prior(deter, w)
         return deter, OneHotDist(logits, self.unimix).sample(), logits
 
-    def prior(self, deter):
+    def prior(self, deter, w=None):
         """(..., D) -> (..., S, C) prior logits."""
-        x = self.prior_logits(self.prior_blocks(deter))
+        w = w or {}
+        x = self.prior_blocks[1](self.prior_blocks[0](deter, w.get('prior_blocks.0')), w.get('prior_blocks.1'))
+        x = self.prior_logits(x, w.get('prior_logits'))
         return x.float().reshape(*deter.shape[:-1], self.stoch, self.classes)
 
     # --- sequences -------------------------------------------------------------------------------
@@ -104,10 +139,11 @@ class RSSM(nn.Module):
         that led to each step), is_first (B, T) -> {'deter': (B, T, D), 'stoch': (B, T, S, C),
         'logits': (B, T, S, C)}."""
         deter, stoch = state['deter'], state['stoch']
+        w = self.loop_weights(OBS_LAYERS)
         outs = []
         for t in range(embed.shape[1]):
             deter, stoch, logits = self.obs_step_fn(deter, stoch, prev_action[:, t], embed[:, t],
-                                                    is_first[:, t])
+                                                    is_first[:, t], w)
             outs.append((deter, stoch, logits))
         deters, stochs, logits = (torch.stack(x, 1) for x in zip(*outs))
         return {'deter': deters, 'stoch': stochs, 'logits': logits}
@@ -118,9 +154,10 @@ class RSSM(nn.Module):
         the action taken in each of them (N, H+1, A)."""
         deter, stoch = state['deter'], state['stoch']
         deters, stochs, actions = [deter], [stoch], []
+        w = self.loop_weights(IMG_LAYERS)
         for _ in range(horizon):
             action = policy(self.feat(deter, stoch))
-            deter, stoch, _ = self.img_step_fn(deter, stoch, action)
+            deter, stoch, _ = self.img_step_fn(deter, stoch, action, w)
             deters.append(deter), stochs.append(stoch), actions.append(action)
         actions.append(policy(self.feat(deter, stoch)))
         return ({'deter': torch.stack(deters, 1), 'stoch': torch.stack(stochs, 1)},
