@@ -84,10 +84,13 @@ def test_particle_on_incline_follows_coulomb(mu, slope_deg):
         assert travelled == pytest.approx(expected, rel=0.05)
 
 
+@pytest.mark.parametrize("relaxation", [1.0, 1.8])
 @pytest.mark.parametrize("mu, tilt_deg, sticks", [(0.3, 10, True), (0.3, 25, False), (0.9, 30, True)])
-def test_particle_resting_on_a_fixed_particle(mu, tilt_deg, sticks):
-    """Particle-particle friction: a particle on a fixed one, the contact normal tilted from vertical."""
-    solver = solver_with(2, flat_terrain(z=-1.0))
+def test_particle_resting_on_a_fixed_particle(mu, tilt_deg, sticks, relaxation):
+    """Particle-particle friction: a particle on a fixed one, the contact normal tilted from vertical.
+    Over-relaxation speeds up crowded contacts but must not over-correct a lone one: with 1.8 x the
+    full correction static friction would overshoot and the particle creep."""
+    solver = solver_with(2, flat_terrain(z=-1.0), relaxation=relaxation)
     solver.set_material(1500.0, mu, 0.0)
     tilt = np.radians(tilt_deg)
     base = np.array([0.5, 0.0, 0.0])
@@ -152,11 +155,15 @@ N_PILE = 1000
 
 
 def test_angle_of_repose_grows_with_friction(pile_cache):
+    """Mean flank angle of three piles per friction: one small pile's avalanches make its angle
+    chaotic (at the default settings on one CPU, seeds 0-3 gave 25, 28, 26 and 20 degrees at
+    mu = 0.9; benchmarks/bench_solver_settings.py), the mean of three is steadier."""
     angles = {}
     for mu in (0.3, 0.9):
-        positions, _, _ = settled_pile(PileConfig(friction=mu, aspect=2.0), GranularConfig(particles_per_env=N_PILE),
-                                       flat_terrain(), DT, seed=0)
-        angles[mu] = flank_angle(positions)
+        angles[mu] = float(np.mean([flank_angle(settled_pile(PileConfig(friction=mu, aspect=2.0),
+                                                             GranularConfig(particles_per_env=N_PILE),
+                                                             flat_terrain(), DT, seed=seed)[0])
+                                    for seed in (0, 1, 2)]))
     assert angles[0.9] > angles[0.3] + 5.0, angles
     assert 22.0 < angles[0.9] < 50.0, angles  # dry granular media: about 25-45 degrees
 

@@ -13,7 +13,8 @@ Each physics step is split into `substeps`. Per substep of length h:
   3. `iterations` x
        particle-particle contacts, Jacobi: each particle gathers the corrections of all its
          contacts (non-penetration, static/kinetic friction at position level, cohesion), scaled
-         by relaxation / max(n_i, n_j) with the contact counts n of the previous iteration. Using
+         by min(relaxation / max(n_i, n_j), 1) with the contact counts n of the previous iteration
+         (over-relaxation never pushes a pair past its own full correction). Using
          the same factor for both particles of a pair keeps each pair's correction equal and
          opposite (mass-weighted), so particle-particle contacts conserve momentum exactly.
        particle-shape contacts (terrain heightfield, pedestal box, patch walls, the moving tool
@@ -65,7 +66,7 @@ class GranularConfig:
     # Contact iterations per substep: 4 carry a pile's weight to the ground firmly enough that it keeps
     # its angle of repose without shock propagation (tests/test_granular.py).
     iterations: int = 4
-    relaxation: float = 1.0  # Jacobi over-relaxation; 1 = plain averaging
+    relaxation: float = 1.0  # Jacobi over-relaxation, capped at a pair's full correction; 1 = plain averaging
     kinetic_friction_ratio: float = 0.85  # mu_k = ratio * mu_s
     cohesion_range: float = 0.2  # as a fraction of the radius
     # Sleep below sleep_threshold x |g| h, the speed gravity adds in one substep (0 disables sleeping).
@@ -409,7 +410,8 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
         if wi + wj == 0.0:
             continue
         normal = d / dist
-        scale = relaxation / float(wp.max(wp.max(ci, counts_prev[j]), 1))
+        # never more than the pair's full correction: a lone contact is solved exactly
+        scale = wp.min(relaxation / float(wp.max(wp.max(ci, counts_prev[j]), 1)), 1.0)
         # i's share of the pair's correction by inverse mass; with shock propagation the lower
         # particle counts as heavier by exp(shock * height difference) (Macklin et al. 2014, 5.4)
         share = float(0.0)
