@@ -29,6 +29,11 @@ OBS_LAYERS = CORE_LAYERS + ('obs_block', 'obs_logits')
 IMG_LAYERS = CORE_LAYERS + ('prior_blocks.0', 'prior_blocks.1', 'prior_logits')
 
 
+def _apply(layer, x, weight):
+    """layer(x), with `weight` in place of its own where given (an int8 layer takes none)."""
+    return layer(x) if weight is None else layer(x, weight)
+
+
 class RSSM(nn.Module):
     def __init__(self, cfg: ModelConfig, embed: int, act_dim: int, prior: bool = True):
         super().__init__()
@@ -98,8 +103,8 @@ class RSSM(nn.Module):
         x = torch.cat([self.dynin0(deter, w.get('dynin0')), self.dynin1(stoch.flatten(1), w.get('dynin1')),
                        self.dynin2(action, w.get('dynin2'))], -1)
         x = torch.cat([deter.reshape(B, G, -1).to(x.dtype), x[:, None].expand(B, G, -1)], -1)
-        x = F.silu(self.dynnorm(self.dynhid(x.reshape(B, -1), w.get('dynhid'))))     # (B, D)
-        gates = self.dyngru(x, w.get('dyngru')).float().reshape(B, G, 3, -1)     # (B, G, 3, D/G)
+        x = F.silu(self.dynnorm(_apply(self.dynhid, x.reshape(B, -1), w.get('dynhid'))))    # (B, D)
+        gates = _apply(self.dyngru, x, w.get('dyngru')).float().reshape(B, G, 3, -1)   # (B, G, 3, D/G)
         reset, cand, update = (gates[:, :, i].reshape(B, -1) for i in range(3))
         reset = torch.sigmoid(reset)
         cand = torch.tanh(reset * cand)
@@ -115,7 +120,7 @@ class RSSM(nn.Module):
         deter, stoch, action = deter * keep, stoch * keep[..., None], action * keep
         deter = self.core(deter, stoch, action, w)
         x = self.obs_block(torch.cat([deter.to(embed.dtype), embed], -1), w.get('obs_block'))
-        logits = self.obs_logits(x, w.get('obs_logits')).float().reshape(-1, self.stoch, self.classes)
+        logits = _apply(self.obs_logits, x, w.get('obs_logits')).float().reshape(-1, self.stoch, self.classes)
         return deter, OneHotDist(logits, self.unimix).sample(), logits
 
     def img_step(self, deter, stoch, action, w=None):
@@ -129,7 +134,7 @@ class RSSM(nn.Module):
         """(..., D) -> (..., S, C) prior logits."""
         w = w or {}
         x = self.prior_blocks[1](self.prior_blocks[0](deter, w.get('prior_blocks.0')), w.get('prior_blocks.1'))
-        x = self.prior_logits(x, w.get('prior_logits'))
+        x = _apply(self.prior_logits, x, w.get('prior_logits'))
         return x.float().reshape(*deter.shape[:-1], self.stoch, self.classes)
 
     # --- sequences -------------------------------------------------------------------------------
