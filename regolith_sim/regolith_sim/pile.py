@@ -33,11 +33,12 @@ class PileConfig:
     settle_median_speed: float = 0.01  # m/s
     settle_min_time: float = 0.5  # s, before the speed criterion may stop settling
     settle_max_time: float = 300.0  # s
-    # Pile formation uses shock propagation (granular.py) so the pile converges to its angle of repose
-    # instead of spreading like a soft fluid under the Jacobi solve. The episode solver runs without
-    # it, so a second phase lets the pile come to rest under the episode's own solver, until the 99th
-    # percentile speed is below rest_speed (or rest_max_time).
-    settle_shock_propagation: float = 0.0  # 1/m (0: off; 4 iterations keep the angle without it)
+    # Pile formation can use shock propagation (granular.py), which stiffens stacks under the Jacobi
+    # solve. The episode solver runs without it, so a second phase lets the pile come to rest under the
+    # episode's own solver, until the 99th percentile speed is below rest_speed (or rest_max_time).
+    # Off (0, 1/m): with 20-60 a 10k-particle pile at mu 0.3 rests as steep as one at mu 0.9 (about
+    # 19 deg; benchmarks/results/solver_settings.json), so friction would no longer set the angle.
+    settle_shock_propagation: float = 0.0
     rest_speed: float = 0.0005  # m/s
     rest_min_time: float = 1.0  # s
     rest_max_time: float = 30.0  # s

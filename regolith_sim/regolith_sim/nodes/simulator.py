@@ -84,8 +84,9 @@ class SimulatorNode(Node):
         self.wait_for_policy = bool(p("wait_for_policy", False))  # an osc_command writer matched (jerk metric)
         self.episode_start_delay = float(p("episode_start_delay", 0.3))
         self.metrics_period = 1.0 / float(p("metrics_rate", 1.0))
-        granular = GranularConfig(particles_per_env=int(p("particles", 3000)), substeps=int(p("substeps", 4)),
-                                  iterations=int(p("iterations", 4)))
+        granular = GranularConfig(particles_per_env=int(p("particles", 3000)),
+                                  substeps=int(p("substeps", GranularConfig.substeps)),
+                                  iterations=int(p("iterations", GranularConfig.iterations)))
         device = p("device", "cpu") or None
         task_config = TaskConfig(episode_duration=float(p("episode_duration", 15.0)),
                                  terrain_pool=tuple(int(s) for s in p("terrain_pool", [0, 1, 2, 3])),

@@ -22,7 +22,8 @@ nodes:
       terrain: seed:0
       particles: 3000
       substeps: 4
-      iterations: 2              # 4 in the physical validation; 2 keeps the CPU episode near 1 min
+      iterations: 2              # 4 in the physical validation; at 4 x 2 the CPU episode takes 1.5 min
+                                 # (2 x 4, as steep piles as 4 x 4: 2 min; README's table)
       device: cpu
       pointcloud_rate: 10.0
       metrics_rate: 1.0
