@@ -43,6 +43,8 @@ def main(argv=None) -> int:
     ap.add_argument("--settings", nargs="+", default=["4x4", "4x2", "3x2"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--particles", type=int, default=1000)
+    ap.add_argument("--settle-shock", type=float, nargs="+", default=[0.0],
+                    help="PileConfig.settle_shock_propagation (1/m) of the forming phase; the rest phase runs without")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     os.environ.setdefault("REGOLITH_CACHE", tempfile.mkdtemp(prefix="regolith_settings_"))  # never reuse piles
@@ -57,23 +59,26 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     wp.set_device(args.device)
     rows = []
-    for text in args.settings:
+    labels = []
+    for text, shock in [(t, k) for t in args.settings for k in args.settle_shock]:
         setting = parse_setting(text)
+        label = text if shock == 0 else f"{text} shock {shock:g}"
+        labels.append(label)
         for seed in args.seeds:
-            row = {"setting": text, **setting, "seed": seed}
+            row = {"setting": label, **setting, "settle_shock_propagation": shock, "seed": seed}
             t0 = time.perf_counter()
             for mu in (0.3, 0.9):
                 granular = GranularConfig(particles_per_env=args.particles, **setting)
-                positions, _, info = settled_pile(PileConfig(friction=mu, aspect=2.0), granular, flat_terrain(), DT,
-                                                  seed=seed)
+                pile = PileConfig(friction=mu, aspect=2.0, settle_shock_propagation=shock)
+                positions, _, info = settled_pile(pile, granular, flat_terrain(), DT, seed=seed)
                 row[f"angle_mu{mu}"] = round(float(flank_angle(positions)), 2)
             row["seconds"] = round(time.perf_counter() - t0, 1)
             row["passes_test"] = bool(22.0 < row["angle_mu0.9"] < 50.0 and row["angle_mu0.9"] > row["angle_mu0.3"] + 5)
             rows.append(row)
-            print(f"{text:8s} seed {seed}: {row['angle_mu0.3']:5.1f} deg at mu 0.3, {row['angle_mu0.9']:5.1f} at 0.9"
+            print(f"{label:8s} seed {seed}: {row['angle_mu0.3']:5.1f} deg at mu 0.3, {row['angle_mu0.9']:5.1f} at 0.9"
                   f"  ({'passes' if row['passes_test'] else 'FAILS'} the test's bounds, {row['seconds']} s)", flush=True)
     summary = {}
-    for text in args.settings:
+    for text in labels:
         a = np.array([r["angle_mu0.9"] for r in rows if r["setting"] == text])
         summary[text] = {"angle_mu0.9_mean": round(float(a.mean()), 2), "angle_mu0.9_min": round(float(a.min()), 2),
                          "passes": sum(r["passes_test"] for r in rows if r["setting"] == text), "of": len(a)}

@@ -6,12 +6,12 @@
 #   here:   scripts/stage_device.sh             (STAGE_OLD=<commit> also stages that commit's solver)
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
-# Parts: (1) granular, 16 envs x 100k, collapse and settled scenes, one- and two-step adaptive lists;
-# (2) the granular tests on CUDA (the cell grid has not run on a GPU before); (3) both scenes on the
-# staged old solver (.stage/old), for an A/B on one card (e4a473f's lists serve one step each: it
-# has no --neighbor-steps); (4) part 1 at the solver's default 4 iterations (1 and 3 run 2: the A/B
-# of 2026-12-13 did); (5) with DREAMER=1, DreamerV3 training throughput (paper_proprio, train ratio
-# 256, compiled; its training code is unchanged since the figures of 2026-12-12, so it is opt-in).
+# Parts: (1) granular, 16 envs x 100k, collapse and settled scenes, one- and two-step adaptive lists,
+# at the solver's default 4 substeps x 4 iterations; (2) the granular tests on CUDA; (3) both scenes
+# on the staged old solver (.stage/old) at 4 x 2, for an A/B on one card (e4a473f's lists serve one
+# step each: it has no --neighbor-steps); (4) this solver at 4 x 2 (part 3's setting) and at 2 x 4 and
+# 2 x 2 (the cheaper settings of README's table); (5) with DREAMER=1, DreamerV3 training throughput
+# (paper_proprio, train ratio 256, compiled).
 # Exits 1 if any part failed (each part's failure is also in the log).
 # For a dry run on a CPU: DEVICE=cpu ENVS=2 PARTICLES=2000 STEPS=10 SITE=<site-packages> OUT=/tmp/o
 set -uo pipefail
@@ -35,7 +35,7 @@ nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/
 B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --lists adaptive"
 
 part "granular, this solver"
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --iterations 2 --scene collapse settled --neighbor-steps 1 2 \
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene collapse settled --neighbor-steps 1 2 \
   --out "$OUT/granular_new.json"; check "granular, this solver"
 part "granular tests"
 PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
@@ -43,12 +43,14 @@ check "granular tests"
 if [[ -d .stage/old ]]; then
   part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null))"
   # its benchmark puts its own regolith_sim first on the path
-  PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --iterations 2 --scene collapse settled \
+  PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --substeps 4 --iterations 2 --scene collapse settled \
     --out "$OUT/granular_old.json"; check "granular, old solver"
 fi
-part "granular, this solver, the default 4 iterations"
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 2 \
-  --out "$OUT/granular_new_default_iterations.json"; check "granular, default iterations"
+part "granular, this solver, 4 x 2, 2 x 4 and 2 x 2"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 4 --iterations 2 --scene settled collapse \
+  --neighbor-steps 1 --out "$OUT/granular_new_4x2.json"; check "granular, 4 x 2"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 2 --iterations 4 2 --scene settled collapse \
+  --neighbor-steps 1 --out "$OUT/granular_new_2_substeps.json"; check "granular, 2 substeps"
 if [[ $DEVICE == cuda* && -n ${DREAMER:-} ]]; then
   part "DreamerV3 training throughput"
   PYTHONPATH=$new_path python benchmarks/bench_dreamer.py --device cuda --parts throughput --variants compiled \
