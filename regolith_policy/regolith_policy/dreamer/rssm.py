@@ -133,7 +133,9 @@ class RSSM(nn.Module):
     def prior(self, deter, w=None):
         """(..., D) -> (..., S, C) prior logits."""
         w = w or {}
-        x = self.prior_blocks[1](self.prior_blocks[0](deter, w.get('prior_blocks.0')), w.get('prior_blocks.1'))
+        x = deter
+        for i, block in enumerate(self.prior_blocks):
+            x = block(x, w.get(f'prior_blocks.{i}'))
         x = _apply(self.prior_logits, x, w.get('prior_logits'))
         return x.float().reshape(*deter.shape[:-1], self.stoch, self.classes)
 
