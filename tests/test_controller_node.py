@@ -415,11 +415,12 @@ def test_hostile_stream_against_the_simulator(ros_env, processes):
         nasty = [math.nan, math.inf, -math.inf, 1e300, -5.0, 1e4]
         deadline = time.monotonic() + 20.0
         sent = 0
-        # At least 400 hostile commands over at least 2 s of wall time, and until the controller
-        # has been seen rejecting (not just waiting for a first command).
-        started = time.monotonic()
+        # At least 400 hostile commands over at least 2 s of wall time and 200 efforts answered
+        # meanwhile (a loaded machine steps slower: send for longer, up to the deadline), and until
+        # the controller has been seen rejecting (not just waiting for a first command).
+        started, efforts_before = time.monotonic(), len(test.efforts)
         while time.monotonic() < deadline and not (
-                sent >= 400 and time.monotonic() - started > 2.0
+                sent >= 400 and time.monotonic() - started > 2.0 and len(test.efforts) - efforts_before > 200
                 and any(m.status == HOLD_INVALID for m in test.efforts[-50:])):
             t = stamp_ns(test.states[-1].header.stamp)
             kind = sent % 8

@@ -175,13 +175,21 @@ STAND_IN = textwrap.dedent("""
     def on_effort(m):
         latest["tau"] = np.asarray(m.effort); latest["n"] += 1
     node.create_subscription(JointEffortCommand, "joint_effort_command", on_effort, qos)
-    threading.Thread(target=rclpy.spin, args=(node,), daemon=True).start()
+    def spin():
+        try:
+            rclpy.spin(node)
+        except Exception:  # the shutdown below ends the spin (ExternalShutdownException)
+            pass
+    spinner = threading.Thread(target=spin, daemon=True); spinner.start()
     for k in range(int(sys.argv[1])):
         msg = JointState(); msg.header.stamp = node.get_clock().now().to_msg()
         msg.name = list(panda.JOINT_NAMES); msg.position = arm.q.tolist(); msg.velocity = arm.qd.tolist()
         msg.effort = arm.tau_measured.tolist(); pub.publish(msg)
         time.sleep(0.004); arm.step(latest["tau"])
     print("efforts received", latest["n"], "moved", float(np.abs(arm.q - panda.Q_DEFAULT).max()), flush=True)
+    # end the spinning thread before the interpreter does: a C++ executor thread torn down while
+    # running aborted the process once ("terminate called without an active exception")
+    rclpy.try_shutdown(); spinner.join(timeout=10.0)
 """)
 
 
@@ -235,14 +243,19 @@ def test_a_node_killed_mid_run_does_not_take_the_graph_down(tmp_path, ros_env, s
     env = dict(ros_env, REGOLITH_CACHE=shared_cache)
     cmd = ["ros2", "run", "regolith_bringup", "graph", str(GRAPH), *SMALL, "--set", "simulator.episode_duration=3.0",
            "--set", "depth_camera.enabled=true", "--set", "depth_camera.rate=5.0", "--set", f"recorder.output={bag}"]
+    def cameras():
+        found = subprocess.run(["pgrep", "-f", "lib/regolith_sim/depth_camera"], capture_output=True, text=True)
+        return {int(p) for p in found.stdout.split()}
+
+    earlier = cameras()  # a previous test's camera may still be shutting down: not this graph's
     graph = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                              start_new_session=True)
     try:
         deadline = time.monotonic() + 120
         pid = None
         while time.monotonic() < deadline and pid is None:
-            found = subprocess.run(["pgrep", "-f", "lib/regolith_sim/depth_camera"], capture_output=True, text=True)
-            pid = int(found.stdout.split()[0]) if found.stdout.strip() else None
+            ours = cameras() - earlier
+            pid = max(ours) if ours else None
             time.sleep(0.5)
         assert pid is not None
         time.sleep(4.0)
