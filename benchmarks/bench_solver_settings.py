@@ -17,9 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -47,7 +45,6 @@ def main(argv=None) -> int:
                     help="PileConfig.settle_shock_propagation (1/m) of the forming phase; the rest phase runs without")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    os.environ.setdefault("REGOLITH_CACHE", tempfile.mkdtemp(prefix="regolith_settings_"))  # never reuse piles
 
     import numpy as np
     import warp as wp
@@ -70,7 +67,7 @@ def main(argv=None) -> int:
             for mu in (0.3, 0.9):
                 granular = GranularConfig(particles_per_env=args.particles, **setting)
                 pile = PileConfig(friction=mu, aspect=2.0, settle_shock_propagation=shock)
-                positions, _, info = settled_pile(pile, granular, flat_terrain(), DT, seed=seed)
+                positions, _, _ = settled_pile(pile, granular, flat_terrain(), DT, seed=seed, use_cache=False)
                 row[f"angle_mu{mu}"] = round(float(flank_angle(positions)), 2)
             row["seconds"] = round(time.perf_counter() - t0, 1)
             row["passes_test"] = bool(22.0 < row["angle_mu0.9"] < 50.0 and row["angle_mu0.9"] > row["angle_mu0.3"] + 5)

@@ -45,6 +45,12 @@ class RMSNorm(nn.Module):
         return (y * scale).to(x.dtype)
 
 
+def apply_layer(layer: nn.Module, x: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    """layer(x), with `weight` in place of the layer's own where given (a copy cast once for a loop,
+    see RSSM.loop_weights); an int8 layer (int8.py) takes none."""
+    return layer(x) if weight is None else layer(x, weight)
+
+
 class Linear(nn.Linear):
     """`weight`, where given, replaces the layer's own (a copy cast once for a loop, see
     RSSM.loop_weights)."""
@@ -84,7 +90,7 @@ class Block(nn.Sequential):
         super().__init__(Linear(inp, out), RMSNorm(out, eps), nn.SiLU())
 
     def forward(self, x: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
-        x = self[0](x) if weight is None else self[0](x, weight)   # an int8 layer takes no weight
+        x = apply_layer(self[0], x, weight)
         return self[2](self[1](x))
 
 

@@ -22,16 +22,11 @@ import torch.nn.functional as F
 
 from .config import ModelConfig
 from .distributions import OneHotDist
-from .networks import Block, BlockLinear, Linear, RMSNorm
+from .networks import Block, BlockLinear, Linear, RMSNorm, apply_layer
 
 CORE_LAYERS = ('dynin0', 'dynin1', 'dynin2', 'dynhid', 'dyngru')
 OBS_LAYERS = CORE_LAYERS + ('obs_block', 'obs_logits')
 IMG_LAYERS = CORE_LAYERS + ('prior_blocks.0', 'prior_blocks.1', 'prior_logits')
-
-
-def _apply(layer, x, weight):
-    """layer(x), with `weight` in place of its own where given (an int8 layer takes none)."""
-    return layer(x) if weight is None else layer(x, weight)
 
 
 class RSSM(nn.Module):
@@ -82,7 +77,7 @@ class RSSM(nn.Module):
         weights, and backward 64 float32 weight gradients, each added into the last. Cast once
         here, the steps' weight gradients sum in the compute dtype and are cast back once, as
         autocast's own cache does eagerly. Values are the same as per-step casts."""
-        device = self.obs_logits.weight.device.type
+        device = self.dynnorm.scale.device.type   # a float parameter whatever the layers are
         if not torch.is_autocast_enabled(device):
             return {}
         dtype = torch.get_autocast_dtype(device)
@@ -103,8 +98,8 @@ class RSSM(nn.Module):
         x = torch.cat([self.dynin0(deter, w.get('dynin0')), self.dynin1(stoch.flatten(1), w.get('dynin1')),
                        self.dynin2(action, w.get('dynin2'))], -1)
         x = torch.cat([deter.reshape(B, G, -1).to(x.dtype), x[:, None].expand(B, G, -1)], -1)
-        x = F.silu(self.dynnorm(_apply(self.dynhid, x.reshape(B, -1), w.get('dynhid'))))    # (B, D)
-        gates = _apply(self.dyngru, x, w.get('dyngru')).float().reshape(B, G, 3, -1)   # (B, G, 3, D/G)
+        x = F.silu(self.dynnorm(apply_layer(self.dynhid, x.reshape(B, -1), w.get('dynhid'))))    # (B, D)
+        gates = apply_layer(self.dyngru, x, w.get('dyngru')).float().reshape(B, G, 3, -1)   # (B, G, 3, D/G)
         reset, cand, update = (gates[:, :, i].reshape(B, -1) for i in range(3))
         reset = torch.sigmoid(reset)
         cand = torch.tanh(reset * cand)
@@ -120,7 +115,7 @@ class RSSM(nn.Module):
         deter, stoch, action = deter * keep, stoch * keep[..., None], action * keep
         deter = self.core(deter, stoch, action, w)
         x = self.obs_block(torch.cat([deter.to(embed.dtype), embed], -1), w.get('obs_block'))
-        logits = _apply(self.obs_logits, x, w.get('obs_logits')).float().reshape(-1, self.stoch, self.classes)
+        logits = apply_layer(self.obs_logits, x, w.get('obs_logits')).float().reshape(-1, self.stoch, self.classes)
         return deter, OneHotDist(logits, self.unimix).sample(), logits
 
     def img_step(self, deter, stoch, action, w=None):
@@ -136,7 +131,7 @@ class RSSM(nn.Module):
         x = deter
         for i, block in enumerate(self.prior_blocks):
             x = block(x, w.get(f'prior_blocks.{i}'))
-        x = _apply(self.prior_logits, x, w.get('prior_logits'))
+        x = apply_layer(self.prior_logits, x, w.get('prior_logits'))
         return x.float().reshape(*deter.shape[:-1], self.stoch, self.classes)
 
     # --- sequences -------------------------------------------------------------------------------
