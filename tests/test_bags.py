@@ -505,7 +505,8 @@ def test_recorder_killed_mid_run_leaves_a_readable_bag(tmp_path, ros_env, proces
     info = subprocess.run([ROS2, 'bag', 'info', str(path)], capture_output=True, text=True,
                           timeout=60, env=env)
     assert info.returncode == 0 and f'Count: {len(secs)} |' in info.stdout
-    assert 'not closed properly' in info.stderr
+    # as for the reader above: killed between chunks (not closed) or inside one (recovered before it)
+    assert 'not closed properly' in info.stderr or 'recovered' in info.stderr, info.stderr
     reindex = subprocess.run([ROS2, 'bag', 'reindex', str(path)], capture_output=True,
                              text=True, timeout=60, env=env)
     assert reindex.returncode == 0, reindex.stderr
