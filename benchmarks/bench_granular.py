@@ -57,11 +57,12 @@ def plate_tool(voxel=0.002) -> ToolGeometry:
 
 def make_solver(device: str, envs: int, particles: int, substeps: int, iterations: int, graph: bool,
                 margin: float = GranularConfig.neighbor_margin, lists: str = "auto", scene: str = "collapse",
-                list_steps: int = GranularConfig.neighbor_steps, cell_ratio: float = GranularConfig.grid_cell_ratio):
+                list_steps: int = GranularConfig.neighbor_steps, cell_ratio: float = GranularConfig.grid_cell_ratio,
+                spatial_sort: bool = GranularConfig.spatial_sort):
     """The benchmark scene; returns (solver, poses(k) -> the tool poses of step k)."""
     config = GranularConfig(particles_per_env=particles, substeps=substeps, iterations=iterations,
                             cuda_graph=graph, neighbor_rebuild=lists, neighbor_margin=margin,
-                            neighbor_steps=list_steps, grid_cell_ratio=cell_ratio)
+                            neighbor_steps=list_steps, grid_cell_ratio=cell_ratio, spatial_sort=spatial_sort)
     terrain = TerrainGrid(origin=np.array([-0.3, -0.6]), cell=0.005, heights=np.full((241, 281), -0.15, np.float32))
     solver = GranularSolver(config, envs, [terrain] * envs, device=device)
     solver.set_material(1500.0, 0.9, 0.1)
@@ -91,9 +92,9 @@ def make_solver(device: str, envs: int, particles: int, substeps: int, iteration
 
 
 def run(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int, graph: bool,
-        margin: float, lists: str, scene: str, list_steps: int, cell_ratio: float) -> dict:
+        margin: float, lists: str, scene: str, list_steps: int, cell_ratio: float, spatial_sort: bool) -> dict:
     solver, poses = make_solver(device, envs, particles, substeps, iterations, graph, margin, lists, scene,
-                                list_steps, cell_ratio)
+                                list_steps, cell_ratio, spatial_sort)
     warmup = max(5, steps // 10)
     # the lists' quality: contacts they miss, checked after every warm-up step (the collapse's most
     # violent part) and after 10 steps past the timed ones
@@ -123,7 +124,7 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
     return {"device": device, "scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": "adaptive" if solver.adaptive_lists else solver.config.neighbor_rebuild,
             "neighbor_margin": margin, "neighbor_steps": solver.config.neighbor_steps, "grid_cell_ratio": cell_ratio,
-            "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
+            "spatial_sort": spatial_sort, "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
             "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
             "unlisted_contacts": unlisted, "unlisted_checked_steps": warmup + 10,
             "wall_s": wall, "steps_per_s": steps_per_s, "device_steps_per_s": device_steps_per_s,
@@ -132,11 +133,11 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
 
 
 def profile(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int,
-            margin: float, lists: str, scene: str, list_steps: int) -> dict:
+            margin: float, lists: str, scene: str, list_steps: int, spatial_sort: bool) -> dict:
     """GPU time per kernel over `steps` steps, launched one by one (no graph) and timed by CUDA
     events (Warp's ScopedTimer): which kernels limit a step."""
     solver, poses = make_solver(device, envs, particles, substeps, iterations, graph=False, margin=margin,
-                                lists=lists, scene=scene, list_steps=list_steps)
+                                lists=lists, scene=scene, list_steps=list_steps, spatial_sort=spatial_sort)
     for k in range(5):
         solver.step(DT, poses(k))
     wp.synchronize_device(device)
@@ -155,7 +156,7 @@ def profile(device: str, envs: int, particles: int, steps: int, substeps: int, i
         print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  {k['launches_per_step']:5.1f}x  {k['name']}")
     return {"scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": lists, "neighbor_margin": margin, "neighbor_steps": list_steps,
-            "steps": steps, "gpu_ms_per_step": gpu_ms / steps, "kernels": kernels}
+            "spatial_sort": spatial_sort, "steps": steps, "gpu_ms_per_step": gpu_ms / steps, "kernels": kernels}
 
 
 def main() -> None:
@@ -174,6 +175,8 @@ def main() -> None:
                         help="adaptive lists: physics steps per list build")
     parser.add_argument("--cell-ratio", type=float, nargs="*", default=[GranularConfig.grid_cell_ratio],
                         help="cell grid width / list radius")
+    parser.add_argument("--spatial-sort", nargs="*", default=["on" if GranularConfig.spatial_sort else "off"],
+                        choices=["on", "off"], help="store particles in cell order (GranularConfig.spatial_sort)")
     parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")
     parser.add_argument("--exact-math", action="store_true",
@@ -190,16 +193,17 @@ def main() -> None:
     particles = args.particles or ([100_000] if cuda else [5_000, 20_000])
     steps = args.steps or (300 if cuda else 25)
     results = []
-    for scene, e, n, it, lists, margin, k, ratio in itertools.product(
+    for scene, e, n, it, lists, margin, k, ratio, sort in itertools.product(
             args.scene, envs, particles, args.iterations, args.lists, args.neighbor_margin, args.neighbor_steps,
-            args.cell_ratio):
+            args.cell_ratio, args.spatial_sort):
         adaptive = lists == "adaptive" or (lists == "auto" and cuda)
         if k != args.neighbor_steps[0] and not adaptive:
             continue  # fixed lists rebuild by their own rule: one run is enough
-        r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin, lists, scene, k, ratio)
+        r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin, lists, scene, k, ratio,
+                sort == "on")
         results.append(r)
         skin = (f"skin {margin:g} r" if r["lists"] != "adaptive" else f"adaptive skins, {k} steps a build") \
-            + (f", cells {ratio:g} x list radius" if ratio != 1.0 else "")
+            + (f", cells {ratio:g} x list radius" if ratio != 1.0 else "") + ("" if sort == "on" else ", unsorted")
         print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
               f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
               f"real-time factor {r['real_time_factor']:.3f}  ({r['listed_per_particle']:.1f} listed per particle, "
@@ -207,10 +211,11 @@ def main() -> None:
               + (f"; device alone {r['device_steps_per_s']:.1f} steps/s)" if r["device_steps_per_s"] else ")"), flush=True)
     profiles = []
     if args.profile and cuda:
-        for e in envs:
-            print(f"{args.device} {e} env x {particles[-1]} particles, GPU time per kernel:")
+        for e, sort in itertools.product(envs, args.spatial_sort):
+            print(f"{args.device} {e} env x {particles[-1]} particles, spatial sort {sort}, GPU time per kernel:")
             profiles.append(profile(args.device, e, particles[-1], 20, args.substeps, args.iterations[0],
-                                    args.neighbor_margin[0], args.lists[0], args.scene[0], args.neighbor_steps[0]))
+                                    args.neighbor_margin[0], args.lists[0], args.scene[0], args.neighbor_steps[0],
+                                    sort == "on"))
     name = wp.get_device(args.device).name
     out = args.out or ROOT / "benchmarks" / "results" / f"granular_{'cuda' if cuda else 'cpu'}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -180,7 +180,9 @@ def test_settled_pile_stays_at_rest(pile_cache):
     drift = np.linalg.norm(solver.positions()[0] - positions, axis=1)
     speed = np.linalg.norm(solver.velocities()[0], axis=1)
     assert np.median(drift) < 1e-4  # m
-    assert np.percentile(drift, 99) < 2e-3
+    # a few surface grains may settle a little further (1000-particle piles of seeds 0-3, storage
+    # sorted or not: 0.1-2.2 mm at the 99th percentile), none by a grain's size
+    assert np.percentile(drift, 99) < 0.75 * granular.radius
     assert np.percentile(speed, 99) < 2e-3  # m/s
     # no particle sank into the ground
     assert np.all(positions[:, 2] - terrain_height(terrain, positions[:, 0], positions[:, 1]) > 0.5 * granular.radius)
@@ -377,11 +379,12 @@ def test_same_inputs_same_trajectory_on_cpu(lists):
 def test_cell_grid_size_changes_nothing_but_speed():
     """A smaller (periodic) cell grid lets distant points share cells: more candidates, which the
     distance test drops, so the same contacts in the same order. Here two groups 0.82 m apart, one
-    period of a 64-cell grid of 12.8 mm cells, fall onto the same cells."""
+    period of a 64-cell grid of 12.8 mm cells, fall onto the same cells. (Storage in cell order
+    would follow the grid's own numbering, which the grid size changes: off here.)"""
     def run(dim):
         rng = np.random.default_rng(8)
         terrain = flat_terrain(z=-0.3, origin=(-0.1, -0.45), n=281)
-        solver = solver_with(600, terrain, hash_grid_dim=dim)
+        solver = solver_with(600, terrain, hash_grid_dim=dim, spatial_sort=False)
         blob = np.array([0.2, 0.0, -0.2]) + rng.uniform(-0.03, 0.03, (600, 3))
         blob[300:, 0] += 64 * 3.2 * solver.config.radius
         solver.set_state(blob, rng.normal(0, 0.2, (600, 3)))
@@ -390,6 +393,42 @@ def test_cell_grid_size_changes_nothing_but_speed():
         return solver.positions()
 
     np.testing.assert_array_equal(run(128), run(64))
+
+
+@pytest.mark.parametrize("lists", LISTS)
+def test_spatial_sort_moves_storage_not_particles(lists):
+    """Stored in cell order, particles keep the indices set_state() gave them: the same trajectories
+    as unsorted storage up to the rounding of sums taken in another order (a mix-up of indices would
+    be centimetres off), per environment too, and set_env_state() restores one environment's order."""
+    rng = np.random.default_rng(9)
+    n = 400
+    blobs = [np.array([0.5, 0.0, -0.1]) + rng.uniform(-0.03, 0.03, (n, 3)) for _ in range(2)]
+    speeds = rng.normal(0, 0.2, (2, n, 3))
+
+    def run(sort):
+        config = GranularConfig(particles_per_env=n, neighbor_rebuild=lists, spatial_sort=sort)
+        solver = GranularSolver(config, 2, [flat_terrain()] * 2)
+        solver.set_material(1500.0, 0.9, 0.1)
+        solver.set_gravity(G_MOON)
+        solver.set_state(np.stack(blobs), speeds)
+        for _ in range(10):
+            solver.step(DT)
+        return solver
+
+    unsorted, sorted_ = run(False), run(True)
+    slots = sorted_.particle_id.numpy()
+    assert not np.array_equal(slots, np.arange(2 * n))  # storage did move
+    assert np.array_equal(np.sort(slots[:n]), np.arange(n)) and np.array_equal(np.sort(slots[n:]), np.arange(n, 2 * n))
+    np.testing.assert_allclose(sorted_.positions(), unsorted.positions(), atol=1e-5)
+    np.testing.assert_allclose(sorted_.velocities(), unsorted.velocities(), atol=1e-3)
+    for env in range(2):
+        np.testing.assert_array_equal(sorted_.env_positions(env), sorted_.positions()[env])
+        np.testing.assert_array_equal(sorted_.env_velocities(env), sorted_.velocities()[env])
+    kept = sorted_.env_positions(0)
+    sorted_.set_env_state(1, blobs[1])
+    np.testing.assert_array_equal(sorted_.env_positions(1), blobs[1].astype(np.float32))
+    np.testing.assert_array_equal(sorted_.env_positions(0), kept)
+    np.testing.assert_array_equal(sorted_.particle_id.numpy()[n:], np.arange(n, 2 * n))
 
 
 @pytest.mark.parametrize("lists", LISTS)
@@ -454,14 +493,16 @@ def test_adaptive_lists_hold_every_pair_their_skins_need():
     margin = 1e-5 * limit  # float32 against float64 at the boundary
     must, must_not = d < limit - margin, d > limit + margin
 
+    # lists hold storage slots (in cell order after the build's spatial sort): particle_id names them
     lists = solver.neighbors.numpy().reshape(-1, n)
     own, extra = solver.neighbor_count.numpy(), solver.extra_count.numpy()
+    particle = solver.particle_id.numpy()
     assert solver.lost_neighbors() == 0 and extra.max() <= solver.extra_slots
     listed = np.zeros((n, n), dtype=int)
-    for i in range(n):
-        extras = lists[cfg.max_neighbors:cfg.max_neighbors + extra[i], i]
+    for slot in range(n):
+        extras = lists[cfg.max_neighbors:cfg.max_neighbors + extra[slot], slot]
         assert np.all(np.diff(extras) > 0)  # sorted: the same lists whatever order a GPU's atomics ran in
-        np.add.at(listed[i], np.concatenate([lists[:own[i], i], extras]), 1)
+        np.add.at(listed[particle[slot]], particle[np.concatenate([lists[:own[slot], slot], extras])], 1)
     assert listed.max() == 1  # no pair twice
     assert np.all(listed[must] == 1), "a pair within its skin is missing"
     assert not np.any(listed[must_not]), "a pair beyond its skin is listed"
@@ -532,3 +573,53 @@ def test_bad_material_is_rejected():
         solver.set_material(1500.0, float("nan"), 0.1)
     with pytest.raises(ValueError, match="positions"):
         solver.set_state(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="tool pose"):
+        solver.step(DT, [(np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))])  # no COM
+    with pytest.raises(ValueError, match="one tool pose"):
+        solver.step(DT, [])
+
+
+def _quat_mul(a, b):
+    """Hamilton product of xyzw quaternions (float64, for the check below)."""
+    (ax, ay, az, aw), (bx, by, bz, bw) = a, b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _rotate(q, v):
+    u, w = np.asarray(q[:3]), q[3]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def test_tool_moves_on_with_its_velocity_within_a_step():
+    """The substeps' tool poses (computed on the device from the pose at the step's start) against
+    the exact motion in float64: position p0 + v t, rotation exp(w t) q0, centre of mass carried
+    along, and the bounding sphere rotated with the tool; a tool turning 0 rad/s stays put."""
+    geometry, _ = cup_geometry()
+    substeps = 4
+    config = GranularConfig(particles_per_env=10, substeps=substeps)
+    solver = GranularSolver(config, 2, [flat_terrain()] * 2)
+    solver.set_tools([geometry, geometry])
+    rng = np.random.default_rng(12)
+    q0 = rng.normal(size=4)
+    q0 /= np.linalg.norm(q0)
+    poses = [(np.array([0.4, 0.1, 0.2]), q0, np.array([0.3, -0.2, 0.1]), np.array([2.0, -1.0, 3.0]),
+              np.array([0.41, 0.12, 0.19])),
+             (np.array([0.5, 0.0, 0.1]), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3),
+              np.array([0.5, 0.0, 0.1]))]
+    solver.step(DT, poses)
+    pos, rot, com = solver.tool_pos.numpy(), solver.tool_rot.numpy(), solver.tool_com.numpy()
+    for e, (p0, q, v, w, c0) in enumerate(poses):
+        for sub in range(substeps):
+            t = DT * (sub + 1) / substeps
+            angle = np.linalg.norm(w) * t
+            turn = np.array([0.0, 0.0, 0.0, 1.0]) if angle == 0 else \
+                np.concatenate([np.sin(angle / 2) * w / np.linalg.norm(w), [np.cos(angle / 2)]])
+            k = e * substeps + sub
+            np.testing.assert_allclose(pos[k], p0 + v * t, atol=1e-6)
+            np.testing.assert_allclose(com[k], c0 + v * t + np.cross(w, c0 - p0) * t, atol=1e-6)
+            expected = _quat_mul(turn, q)
+            assert min(np.abs(rot[k] - expected).max(), np.abs(rot[k] + expected).max()) < 1e-6
+        half = 0.5 * geometry.voxel * (np.array(geometry.values.shape) - 1)
+        center = p0 + _rotate(q, geometry.origin + half)
+        np.testing.assert_allclose(solver.tool_sphere.numpy()[e], [*center, np.linalg.norm(half)], atol=1e-6)

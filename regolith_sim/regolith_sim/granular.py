@@ -128,6 +128,14 @@ class GranularConfig:
     neighbor_steps: int = 1  # adaptive lists: physics steps per build
     max_neighbors: int = 48  # per particle and build; more are dropped and counted (lost_neighbors)
     neighbor_rebuild: str = "auto"  # "auto" | "always" | "adaptive"
+    # Keep the particles stored in cell order: every list build permutes what each particle carries
+    # (position, velocity, inverse mass, contact count, sleep counter) into the order of the cell
+    # grid it just sorted, so the threads of a warp handle neighbouring particles and their gathers
+    # of neighbours' data hit the same cache lines. Indices seen from the host (positions(),
+    # set_state(), ...) stay those set_state() gave: particle_id maps storage slots back to them.
+    # 16 envs x 100k on an H200: device steps 3-6% faster (piles spawn in lattice order, which
+    # already gave most of the locality); on a 2-core CPU, 20k particles: the same within noise.
+    spatial_sort: bool = True
     cuda_graph: bool = True  # capture each physics step in a CUDA graph on CUDA devices
 
 
@@ -183,6 +191,43 @@ def _approach_speeds(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), n_p
     tool_part[i] = t
     approach[i] = a
     query_radius[i] = base + 2.0 * speed_dt * a
+
+
+@wp.kernel
+def _tool_substep_poses(state: wp.array(dtype=float), bounds: wp.array(dtype=wp.vec4), dt: float, substeps: int,
+                        tool_pos: wp.array(dtype=wp.vec3), tool_rot: wp.array(dtype=wp.quat),
+                        tool_com: wp.array(dtype=wp.vec3), tool_lin_vel: wp.array(dtype=wp.vec3),
+                        tool_ang_vel: wp.array(dtype=wp.vec3), tool_sphere: wp.array(dtype=wp.vec4)):
+    """The tools' poses at the end of each substep, from their state at the step's start (state: per
+    environment position, xyzw quaternion, linear and angular velocity, centre of mass, 16 floats)
+    moving on with that velocity; and per environment its velocities and its bounding sphere in the
+    world (bounds: the sphere in the tool frame). Thread e * substeps + sub."""
+    k = wp.tid()
+    e = k // substeps
+    sub = k - e * substeps
+    b = e * 16
+    p0 = wp.vec3(state[b], state[b + 1], state[b + 2])
+    q0 = wp.quat(state[b + 3], state[b + 4], state[b + 5], state[b + 6])
+    v = wp.vec3(state[b + 7], state[b + 8], state[b + 9])
+    w = wp.vec3(state[b + 10], state[b + 11], state[b + 12])
+    c0 = wp.vec3(state[b + 13], state[b + 14], state[b + 15])
+    t = dt * float(sub + 1) / float(substeps)
+    r = w * t
+    angle = wp.length(r)
+    turn = wp.quat_identity()
+    if angle > 1.0e-6:
+        turn = wp.quat_from_axis_angle(r / angle, angle)
+    else:  # first order (and exact to float32 rounding) near zero angle
+        turn = wp.normalize(wp.quat(0.5 * r[0], 0.5 * r[1], 0.5 * r[2], 1.0))
+    tool_pos[k] = p0 + v * t
+    tool_com[k] = c0 + v * t + wp.cross(w, c0 - p0) * t
+    tool_rot[k] = turn * q0
+    if sub == 0:
+        tool_lin_vel[e] = v
+        tool_ang_vel[e] = w
+        sphere = bounds[e]
+        center = p0 + wp.quat_rotate(q0, wp.vec3(sphere[0], sphere[1], sphere[2]))
+        tool_sphere[e] = wp.vec4(center[0], center[1], center[2], sphere[3])
 
 
 # Cell grid: the particles sorted by (environment, cell), with their positions in that order. Cells
@@ -314,6 +359,27 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
                     else:
                         wp.atomic_add(lost, 0, 1)
     neighbor_count[i] = count
+
+
+@wp.kernel
+def _gather_particles(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
+                      inv_mass: wp.array(dtype=float), counts: wp.array(dtype=wp.int32),
+                      slow_substeps: wp.array(dtype=wp.int32), particle_id: wp.array(dtype=wp.int32),
+                      x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
+                      inv_mass_out: wp.array(dtype=float), counts_out: wp.array(dtype=wp.int32),
+                      slow_out: wp.array(dtype=wp.int32), id_out: wp.array(dtype=wp.int32)):
+    """Spatial sort: slot t receives the particle at slot order[t] (the cell grid's sorted order),
+    with everything it carries from step to step; order[t] becomes t, since the grid now describes
+    the sorted storage (each thread reads and writes only its own entry)."""
+    t = wp.tid()
+    s = order[t]
+    x_out[t] = x[s]
+    v_out[t] = v[s]
+    inv_mass_out[t] = inv_mass[s]
+    counts_out[t] = counts[s]
+    slow_out[t] = slow_substeps[s]
+    id_out[t] = particle_id[s]
+    order[t] = t
 
 
 @wp.kernel
@@ -749,6 +815,14 @@ class GranularSolver:
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
         self.slow_substeps = wp.zeros(n, dtype=wp.int32, device=dev)   # toward sleep_substeps
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
+        # spatial sort: the particle (index as set_state() gave it) in each storage slot, and the
+        # buffers a sort gathers into before copying back (recorded launches and captured graphs
+        # hold the arrays they were made with: swapping buffers would break them)
+        self.particle_id = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=dev)
+        self._stored_in_order = True  # particle_id is the identity (no sort since set_state())
+        self._gathered = (wp.zeros(n, dtype=wp.vec3, device=dev), wp.zeros(n, dtype=wp.vec3, device=dev),
+                          wp.zeros(n, dtype=float, device=dev), wp.zeros(n, dtype=wp.int32, device=dev),
+                          wp.zeros(n, dtype=wp.int32, device=dev), wp.zeros(n, dtype=wp.int32, device=dev))
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
         # the captured physics steps (CUDA), by (dt, the steps its list build serves, 0: no build);
         # made anew when buffers are replaced
@@ -786,6 +860,7 @@ class GranularSolver:
         self.tool_active = wp.zeros(num_envs, dtype=wp.int32, device=dev)
         # bounding sphere of each tool's grid (tool frame centre, radius), for adaptive neighbour lists
         self._tool_bounds = np.zeros((num_envs, 4))
+        self._tool_reach = np.zeros(num_envs)
         self.s_dims = (2, 2, 2)
         self.sdf = wp.full(num_envs * 8, FAR, dtype=float, device=dev)
         self.s_origin = wp.zeros(num_envs, dtype=wp.vec3, device=dev)
@@ -874,6 +949,9 @@ class GranularSolver:
             origin[e] = tool.origin
             voxel[e] = tool.voxel
             active[e] = 1
+        self.tool_bounds.assign(self._tool_bounds.astype(np.float32))
+        # the farthest a point of the bounding sphere lies from the body origin
+        self._tool_reach = np.linalg.norm(self._tool_bounds[:, :3], axis=1) + self._tool_bounds[:, 3]
         self._graphs, self._recorded = {}, None  # new buffers: the recorded steps would use the old ones
         if self.adaptive_lists:
             self._lists_valid = False  # their skins were sized for the old tools' reach
@@ -884,7 +962,8 @@ class GranularSolver:
         self.tool_active = wp.array(active, dtype=wp.int32, device=self.device)
 
     def set_state(self, positions: np.ndarray, velocities: np.ndarray | None = None) -> None:
-        """positions (E, N, 3) or (E*N, 3)."""
+        """positions (E, N, 3) or (E*N, 3). Storage starts in this order (particle i in slot i, so
+        per-slot arrays such as inv_mass may be edited by index until the first step sorts them)."""
         positions = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
         if positions.shape[0] != self.num_envs * self.n_per_env:
             raise ValueError(f"expected {self.num_envs * self.n_per_env} positions, got {positions.shape[0]}")
@@ -893,6 +972,8 @@ class GranularSolver:
         vel = np.zeros_like(positions) if velocities is None else np.asarray(velocities, np.float32).reshape(-1, 3)
         self.v.assign(vel)
         self.slow_substeps.zero_()
+        self.particle_id.assign(np.arange(positions.shape[0], dtype=np.int32))
+        self._stored_in_order = True
         self._lists_valid = False
         self._counts_valid = False
 
@@ -908,21 +989,35 @@ class GranularSolver:
                     count=self.n_per_env)
         wp.copy(self.slow_substeps, wp.zeros(self.n_per_env, dtype=wp.int32, device=self.device),
                 dest_offset=offset, count=self.n_per_env)
+        # the environment's slots in the given order again (environments never mix: each keeps its block)
+        ids = np.arange(offset, offset + self.n_per_env, dtype=np.int32)
+        wp.copy(self.particle_id, wp.array(ids, dtype=wp.int32, device=self.device), dest_offset=offset,
+                count=self.n_per_env)
         self._lists_valid = False
         self._counts_valid = False
 
+    def _in_particle_order(self, stored: wp.array, start: int = 0, count: int | None = None) -> np.ndarray:
+        """A per-particle array's slots [start, start + count) (whole environments), by particle index."""
+        count = stored.shape[0] - start if count is None else count
+        values = stored[start:start + count].numpy()
+        if self._stored_in_order:
+            return values
+        ordered = np.empty_like(values)
+        ordered[self.particle_id[start:start + count].numpy() - start] = values
+        return ordered
+
     def positions(self) -> np.ndarray:
-        return self.x.numpy().reshape(self.num_envs, self.n_per_env, 3)
+        return self._in_particle_order(self.x).reshape(self.num_envs, self.n_per_env, 3)
 
     def env_positions(self, env: int) -> np.ndarray:
         """(N, 3) positions of one environment (copies only that slice off the device)."""
-        return self.x[env * self.n_per_env:(env + 1) * self.n_per_env].numpy()
+        return self._in_particle_order(self.x, env * self.n_per_env, self.n_per_env)
 
     def env_velocities(self, env: int) -> np.ndarray:
-        return self.v[env * self.n_per_env:(env + 1) * self.n_per_env].numpy()
+        return self._in_particle_order(self.v, env * self.n_per_env, self.n_per_env)
 
     def velocities(self) -> np.ndarray:
-        return self.v.numpy().reshape(self.num_envs, self.n_per_env, 3)
+        return self._in_particle_order(self.v).reshape(self.num_envs, self.n_per_env, 3)
 
     # ------------------------------------------------------------------------------ stepping
     def step(self, dt: float, tool_poses: list | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -1006,6 +1101,7 @@ class GranularSolver:
         (with no counts, every contact would apply in full and the pile would jolt)."""
         cfg = self.config
         span = self._build_span(dt, force=True)
+        self._tool_poses(dt)  # the lists' skins need the tools' reach
         self._build_lists(dt, span)
         self._lists_built(span)
         # into the buffer the first solve reads (the counts do not depend on what they overwrite;
@@ -1019,6 +1115,7 @@ class GranularSolver:
         kernel launches of a step are recorded once with their packed arguments and replayed: packing
         arguments costs about 0.1 ms per launch in Python, more than the kernels of a small pile."""
         self._tool_wrench.zero_()
+        self._tool_poses(dt)
         if span:
             self._build_lists(dt, span)
         if self._recorded is None or self._recorded_dt != dt:
@@ -1029,6 +1126,12 @@ class GranularSolver:
         end_counts, end_prev = self._end_counts
         if end_prev is not self.counts_prev:  # odd number of iterations: put the latest counts back
             wp.copy(self.counts_prev, end_prev)
+
+    def _tool_poses(self, dt: float) -> None:
+        """The substeps' tool poses from the last tool inputs (capturable)."""
+        wp.launch(_tool_substep_poses, self.num_envs * self.config.substeps,
+                  [self.tool_state, self.tool_bounds, dt, self.config.substeps, self.tool_pos, self.tool_rot,
+                   self.tool_com, self.tool_lin_vel, self.tool_ang_vel, self.tool_sphere], device=self.device)
 
     def _record_step(self, dt: float) -> list:
         """The launches of one physics step, each bound to its buffers (the count buffers swap at
@@ -1107,6 +1210,9 @@ class GranularSolver:
             wp.copy(self.x_listed, self.x)
 
     def _lists_built(self, span: int) -> None:
+        # host bookkeeping of every build, captured or not (a replayed graph runs no Python)
+        if self.config.spatial_sort:
+            self._stored_in_order = False
         self._listed_tool_speed = self._tool_input_views["tool_speed"][:, 0].copy()
         self._lists_valid = True
         self._list_span = span
@@ -1118,13 +1224,15 @@ class GranularSolver:
         (per-pair skins growing with speed_dt x approach speed)."""
         cfg = self.config
         n = self.num_envs * self.n_per_env
+        self.grid.build(self.x, base * cfg.grid_cell_ratio)
+        if cfg.spatial_sort:
+            self._sort_particles()
         if speed_dt > 0.0:
             near_tool = 4.0 * base  # a few diameters beyond the tool's bounding sphere (plus its motion)
             wp.launch(_approach_speeds, n, [self.x, self.v, self.n_per_env, self.tool_active, self.tool_sphere,
                                             self.tool_speed, near_tool, base, speed_dt, self.tool_part,
                                             self.approach, self.query_radius], device=self.device)
             self.extra_count.zero_()
-        self.grid.build(self.x, base * cfg.grid_cell_ratio)
         wp.launch(_build_neighbors, n, [*self.grid.query_args(), self.x, self.v, base, speed_dt, self.tool_part,
                                         self.approach, self.query_radius, cfg.max_neighbors, self.extra_slots,
                                         self.neighbors, self.neighbor_count, self.extra_count,
@@ -1133,88 +1241,73 @@ class GranularSolver:
             wp.launch(_sort_extra_slots, n, [self.neighbors, self.extra_count, cfg.max_neighbors, self.extra_slots],
                       device=self.device)
 
+    def _sort_particles(self) -> None:
+        """Storage into the order of the cell grid just built (GranularConfig.spatial_sort). What a
+        particle carries between steps moves with it; x_prev, dx, delta and touches_tool are rewritten
+        within every substep before they are read. Called at a step's start (capturable)."""
+        stored = (self.x, self.v, self.inv_mass, self.counts_prev, self.slow_substeps, self.particle_id)
+        wp.launch(_gather_particles, self.num_envs * self.n_per_env, [self.grid.sorted_ids, *stored, *self._gathered],
+                  device=self.device)
+        for dest, src in zip(stored, self._gathered):
+            wp.copy(dest, src)
+
     def _make_tool_inputs(self) -> None:
-        """What the kernels need of the tools each step, in one device buffer filled by one copy from
-        pinned host memory (seven separate uploads cost more host time than a small step's kernels):
-        per environment and substep the tool's position, rotation and centre of mass at the substep's
-        end; per environment its linear and angular velocity, its bounding sphere in the world and the
-        fastest speed of a point in it (adaptive neighbour lists)."""
-        e, subs = self.num_envs, self.config.substeps
-        layout = (("tool_pos", wp.vec3, e * subs), ("tool_rot", wp.quat, e * subs), ("tool_com", wp.vec3, e * subs),
-                  ("tool_lin_vel", wp.vec3, e), ("tool_ang_vel", wp.vec3, e), ("tool_sphere", wp.vec4, e),
-                  ("tool_speed", float, e))
-        size = sum(wp.types.type_size_in_bytes(dtype) // 4 * count for _, dtype, count in layout)
-        self._tool_inputs = wp.zeros(size, dtype=float, device=self.device)
-        self._tool_inputs_host = wp.zeros(size, dtype=float, device="cpu", pinned=self.device.is_cuda)
+        """What the kernels need of the tools each step. The host sends, by one copy from pinned memory
+        into one device buffer, each tool's state at the step's start (16 floats) and the fastest
+        speed of a point in it (adaptive neighbour lists; the host decides list builds by it too);
+        the step's first kernel (_tool_substep_poses) derives the substeps' poses from them. Done on
+        the host in numpy, that cost 0.3 ms a step for 16 tools on a 2-core CPU, during which the
+        device waits (a step needs the tools' poses, and the next pose the last step's wrench):
+        16 envs x 100k on an H200 ran 1.0 ms a step slower than its device alone, now 0.4 ms."""
+        e, subs, dev = self.num_envs, self.config.substeps, self.device
+        layout = (("tool_state", float, e * 16), ("tool_speed", float, e))
+        size = sum(count for _, _, count in layout)
+        self._tool_inputs = wp.zeros(size, dtype=float, device=dev)
+        self._tool_inputs_host = wp.zeros(size, dtype=float, device="cpu", pinned=dev.is_cuda)
         host = self._tool_inputs_host.numpy()
         self._tool_input_views = {}
         offset = 0
         for name, dtype, count in layout:
-            length = wp.types.type_size_in_bytes(dtype) // 4
-            # a typed view of the device buffer for the kernels; a (count, length) view of the host one
+            # a view of the device buffer for the kernels, one of the host buffer for packing
             setattr(self, name, wp.array(ptr=self._tool_inputs.ptr + 4 * offset, dtype=dtype, shape=(count,),
-                                         device=self.device, copy=False))
-            self._tool_input_views[name] = host[offset:offset + count * length].reshape(count, length)
-            offset += count * length
-        self._tool_input_views["tool_rot"][:, 3] = 1.0  # identity until a pose arrives
+                                         device=dev, copy=False))
+            self._tool_input_views[name] = host[offset:offset + count]
+            offset += count
+        self._tool_input_views["tool_state"] = self._tool_input_views["tool_state"].reshape(e, 16)
+        self._tool_input_views["tool_speed"] = self._tool_input_views["tool_speed"].reshape(e, 1)
+        self._tool_input_views["tool_state"][:, 6] = 1.0  # identity until a pose arrives
         wp.copy(self._tool_inputs, self._tool_inputs_host)
+        self.tool_bounds = wp.zeros(e, dtype=wp.vec4, device=dev)
+        self.tool_pos = wp.zeros(e * subs, dtype=wp.vec3, device=dev)
+        self.tool_rot = wp.array(np.tile([0.0, 0.0, 0.0, 1.0], (e * subs, 1)), dtype=wp.quat, device=dev)
+        self.tool_com = wp.zeros(e * subs, dtype=wp.vec3, device=dev)
+        self.tool_lin_vel = wp.zeros(e, dtype=wp.vec3, device=dev)
+        self.tool_ang_vel = wp.zeros(e, dtype=wp.vec3, device=dev)
+        self.tool_sphere = wp.zeros(e, dtype=wp.vec4, device=dev)
 
     def _pack_tool_inputs(self, dt: float, tool_poses) -> None:
-        """Fills the pinned host buffer from the tool poses at the start of the step: each substep's
-        end pose advanced with the tool's velocity, and the reach of each tool (the previous step's
-        copy has finished: the wrench read at its end waited for the device)."""
-        subs, views = self.config.substeps, self._tool_input_views
-        # (E, 16): position, quaternion, linear and angular velocity, centre of mass; no tool: identity
-        state = np.zeros((self.num_envs, 16))
-        state[:, 6] = 1.0
-        present = np.array([pose is not None for pose in tool_poses])
-        if present.any():
-            state[present] = np.array([np.concatenate([np.ravel(a) for a in pose]) for pose in tool_poses
-                                       if pose is not None])
-        p0, q0, v, w, c0 = state[:, 0:3], state[:, 3:7], state[:, 7:10], state[:, 10:13], state[:, 13:16]
-        t = (dt * np.arange(1, subs + 1) / subs)[None, :, None]  # (1, S, 1)
-        views["tool_pos"][:] = (p0[:, None] + v[:, None] * t).reshape(-1, 3)
-        views["tool_com"][:] = (c0[:, None] + v[:, None] * t + _cross(w, c0 - p0)[:, None] * t).reshape(-1, 3)
-        views["tool_rot"][:] = _quat_mul(_quat_from_rotvec(w[:, None] * t), q0[:, None]).reshape(-1, 4)
-        views["tool_lin_vel"][:] = v
-        views["tool_ang_vel"][:] = w
-        # reach: bounding sphere in the world, fastest point speed in it (0 where there is no tool)
-        has_tool = present & np.array([tool is not None for tool in self.tools])
-        offset = _quat_rotate(q0, self._tool_bounds[:, :3])
-        radius = self._tool_bounds[:, 3]
-        views["tool_sphere"][:, :3] = p0 + offset
-        views["tool_sphere"][:, 3] = radius
-        speed = np.linalg.norm(v, axis=1) + np.linalg.norm(w, axis=1) * (np.linalg.norm(offset, axis=1) + radius)
-        views["tool_speed"][:, 0] = np.where(has_tool, speed, 0.0)
-
-
-def _quat_from_rotvec(r: np.ndarray) -> np.ndarray:
-    """xyzw quaternions of rotation vectors r (..., 3); a series near zero angle."""
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
-    small = angle < 1e-12
-    safe = np.where(small, 1.0, angle)
-    xyz = np.where(small, 0.5 * r, r / safe * np.sin(safe / 2))
-    q = np.concatenate([xyz, np.where(small, 1.0, np.cos(safe / 2))], axis=-1)
-    return np.where(small, q / np.sqrt(1 + 0.25 * angle ** 2), q)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis, broadcast (np.cross costs ~20 us of overhead a call; this runs per step)."""
-    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
-
-
-def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Vectors v (..., 3) rotated by the xyzw quaternions q (..., 4), broadcast."""
-    u, w = q[..., :3], q[..., 3:4]
-    return v + 2.0 * _cross(u, _cross(u, v) + w * v)
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of xyzw quaternions (..., 4), broadcast."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+        """Fills the pinned host buffer from the tool poses at the start of the step (the previous
+        step's copy has finished: the wrench read at its end waited for the device)."""
+        if len(tool_poses) != self.num_envs:
+            raise ValueError(f"need one tool pose (or None) per environment ({self.num_envs}), got {len(tool_poses)}")
+        state = self._tool_input_views["tool_state"]
+        if all(pose is not None for pose in tool_poses):
+            try:  # 1-D arrays (what Simulation sends) join without a ravel each
+                flat = np.concatenate([a for pose in tool_poses for a in pose])
+            except ValueError:
+                flat = np.concatenate([np.ravel(a) for pose in tool_poses for a in pose])
+            if flat.shape != (self.num_envs * 16,):
+                raise ValueError(f"a tool pose is position (3), quaternion (4), velocities (3, 3), COM (3): "
+                                 f"got {flat.size // self.num_envs} numbers an environment")
+            state[:] = flat.reshape(self.num_envs, 16)
+        else:  # no pose: at rest at the origin, identity rotation
+            for e, pose in enumerate(tool_poses):
+                state[e] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, *[0.0] * 9) if pose is None else \
+                    np.concatenate([np.ravel(a) for a in pose])
+        # the fastest point of the tool's bounding sphere (a rotation keeps the centre's distance from
+        # the body origin: no rotation needed); 0 where there is no tool
+        v, w = state[:, 7:10], state[:, 10:13]
+        speed = np.sqrt((v * v).sum(axis=1)) + np.sqrt((w * w).sum(axis=1)) * self._tool_reach
+        if not all(pose is not None and tool is not None for pose, tool in zip(tool_poses, self.tools)):
+            speed[[pose is None or tool is None for pose, tool in zip(tool_poses, self.tools)]] = 0.0
+        self._tool_input_views["tool_speed"][:, 0] = speed
