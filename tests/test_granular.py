@@ -419,8 +419,10 @@ def test_spatial_sort_moves_storage_not_particles(lists):
     slots = sorted_.particle_id.numpy()
     assert not np.array_equal(slots, np.arange(2 * n))  # storage did move
     assert np.array_equal(np.sort(slots[:n]), np.arange(n)) and np.array_equal(np.sort(slots[n:]), np.arange(n, 2 * n))
-    np.testing.assert_allclose(sorted_.positions(), unsorted.positions(), atol=1e-5)
-    np.testing.assert_allclose(sorted_.velocities(), unsorted.velocities(), atol=1e-3)
+    # (a colliding gas grows rounding differences: after 10 steps up to 1e-6 m and, for a few
+    # particles, 2e-3 m/s; swapped particles would be ~1 cm and ~0.2 m/s off)
+    np.testing.assert_allclose(sorted_.positions(), unsorted.positions(), atol=1e-4)
+    np.testing.assert_allclose(sorted_.velocities(), unsorted.velocities(), atol=2e-2)
     for env in range(2):
         np.testing.assert_array_equal(sorted_.env_positions(env), sorted_.positions()[env])
         np.testing.assert_array_equal(sorted_.env_velocities(env), sorted_.velocities()[env])

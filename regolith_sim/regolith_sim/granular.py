@@ -66,9 +66,10 @@ class GranularConfig:
     # Contact iterations per substep. The iterations, more than the substeps, carry a pile's weight to
     # the ground and set how steep it stays: at mu 0.9, 3000-particle piles stand at 25.6 deg with
     # 4 x 4 and 24.0 with 2 x 4, at 19-22 deg with 2 iterations (benchmarks/results/solver_settings.json,
-    # CUDA). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100: 0.88x real time; 4 x 4: 0.55x) and
-    # passes all of tests/test_granular.py on the CPU, but on CUDA its two-step adaptive lists miss 3
-    # contacts where the test allows 2: their skins' speed factor was sized at 4 substeps.
+    # CUDA). 2 x 4 runs 1.5x as fast (16 envs x 100k on one H200: 0.95-0.97x real time; 4 x 4:
+    # 0.62-0.65x) and passes all of tests/test_granular.py on the CPU, but on CUDA its two-step
+    # adaptive lists miss 3 contacts where the test allows 2: their skins' speed factor was sized at
+    # 4 substeps.
     iterations: int = 4
     relaxation: float = 1.0  # Jacobi over-relaxation, capped at a pair's full correction; 1 = plain averaging
     kinetic_friction_ratio: float = 0.85  # mu_k = ratio * mu_s
@@ -464,42 +465,46 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
     cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h * h
     dxi = xi - x_prev[i]
     contact_dist = 2.0 * radius
+    reach = contact_dist + cohesion_gap
     correction = wp.vec3()
     n_contacts = int(0)
     own = neighbor_count[i]
+    # Few instructions per neighbour: neither memory nor latency bounds this pass
+    # (benchmarks/bench_contact_kernel.py); the squared-distance reach test, one reciprocal and one
+    # division made whole steps 2% faster on an H200. Both threads of a pair compute the same values
+    # (d2, dist, wi + wj) and exactly opposite normals, so pair corrections stay equal and opposite.
     for k in range(own + wp.min(extra_count[i], extra_slots)):
         slot = k
         if k >= own:
             slot = max_neighbors + k - own
         j = neighbors[slot * n + i]
-        d = xi - x[j]
-        dist = wp.length(d)
-        if dist >= contact_dist + cohesion_gap or dist < 1.0e-9:
-            continue  # most listed neighbours: decided before reading anything else of j
+        xj = x[j]
+        d = xi - xj
+        d2 = wp.dot(d, d)
+        if d2 >= reach * reach or d2 < 1.0e-18:
+            continue  # most listed neighbours: decided before reading anything else of j, and no root
         wj = inv_mass[j]
         if wi + wj == 0.0:
             continue
-        normal = d / dist
-        # never more than the pair's full correction: a lone contact is solved exactly
-        scale = wp.min(relaxation / float(wp.max(wp.max(ci, counts_prev[j]), 1)), 1.0)
+        inv_dist = 1.0 / wp.sqrt(d2)
+        dist = d2 * inv_dist
+        normal = d * inv_dist
         # i's share of the pair's correction by inverse mass; with shock propagation the lower
         # particle counts as heavier by exp(shock * height difference) (Macklin et al. 2014, 5.4)
-        share = float(0.0)
-        if wi > 0.0:
-            ratio = wj / wi
-            if shock != 0.0:  # exp(0) = 1: skip the exponential where it is off (simulation)
-                ratio *= wp.exp(wp.clamp(shock * (x[j][2] - xi[2]), -30.0, 30.0))
-            share = 1.0 / (1.0 + ratio)
+        share = wi / (wi + wj)
+        if shock != 0.0 and wi > 0.0:  # exp(0) = 1: skip the exponential where it is off (simulation)
+            share = 1.0 / (1.0 + wj / wi * wp.exp(wp.clamp(shock * (xj[2] - xi[2]), -30.0, 30.0)))
+        # never more than the pair's full correction: a lone contact is solved exactly
+        weight = wp.min(relaxation / float(wp.max(wp.max(ci, counts_prev[j]), 1)), 1.0) * share
         if dist < contact_dist:
             n_contacts += 1
             penetration = contact_dist - dist
             # non-penetration plus friction on the relative tangential displacement of this substep
-            rel = dxi - (x[j] - x_prev[j])
+            rel = dxi - (xj - x_prev[j])
             corr = normal * penetration + _friction_correction(rel, normal, penetration, mu_s, mu_k)
-            correction += corr * (share * scale)
+            correction += corr * weight
         elif cohesion_pull > 0.0:
-            gap = dist - contact_dist
-            correction -= normal * (wp.min(cohesion_pull, gap) * share * scale)
+            correction -= normal * (wp.min(cohesion_pull, dist - contact_dist) * weight)
     delta[i] = correction
     counts[i] = n_contacts
 
