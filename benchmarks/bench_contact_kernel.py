@@ -16,6 +16,8 @@ so four cache sectors per contact. The variants ask which of these costs matter:
                the neighbours in reach
   block-64/128/512: the solver's kernel with other thread-block sizes (default 256)
 Every variant is checked against the solver's corrections (within 1% of the largest) before it is timed.
+The variants are near-copies of the solver's kernel by design, each changing one thing; none is used
+by the solver (results/contact_kernel_cuda.json says why).
 
     python benchmarks/bench_contact_kernel.py --device cuda:0 --out benchmarks/results/contact_kernel_cuda.json
 """
