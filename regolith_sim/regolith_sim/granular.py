@@ -1035,7 +1035,7 @@ class GranularSolver:
         tool's center of mass.
         """
         if tool_poses is not None:  # one host -> device copy into fixed buffers (graph-safe)
-            self._pack_tool_inputs(dt, tool_poses)
+            self._pack_tool_inputs(tool_poses)
             wp.copy(self._tool_inputs, self._tool_inputs_host)
         self.advance(dt)
         wrench = self._tool_wrench.numpy().astype(np.float64) / dt
@@ -1290,7 +1290,7 @@ class GranularSolver:
         self.tool_ang_vel = wp.zeros(e, dtype=wp.vec3, device=dev)
         self.tool_sphere = wp.zeros(e, dtype=wp.vec4, device=dev)
 
-    def _pack_tool_inputs(self, dt: float, tool_poses) -> None:
+    def _pack_tool_inputs(self, tool_poses) -> None:
         """Fills the pinned host buffer from the tool poses at the start of the step (the previous
         step's copy has finished: the wrench read at its end waited for the device)."""
         if len(tool_poses) != self.num_envs:
