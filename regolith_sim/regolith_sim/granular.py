@@ -1265,21 +1265,12 @@ class GranularSolver:
         device waits (a step needs the tools' poses, and the next pose the last step's wrench):
         16 envs x 100k on an H200 ran 1.0 ms a step slower than its device alone, now 0.4 ms."""
         e, subs, dev = self.num_envs, self.config.substeps, self.device
-        layout = (("tool_state", float, e * 16), ("tool_speed", float, e))
-        size = sum(count for _, _, count in layout)
-        self._tool_inputs = wp.zeros(size, dtype=float, device=dev)
-        self._tool_inputs_host = wp.zeros(size, dtype=float, device="cpu", pinned=dev.is_cuda)
+        self._tool_inputs = wp.zeros(e * 17, dtype=float, device=dev)
+        self._tool_inputs_host = wp.zeros(e * 17, dtype=float, device="cpu", pinned=dev.is_cuda)
+        # views: of the device buffer for the kernels, of the host buffer for packing
+        self.tool_state, self.tool_speed = self._tool_inputs[:e * 16], self._tool_inputs[e * 16:]
         host = self._tool_inputs_host.numpy()
-        self._tool_input_views = {}
-        offset = 0
-        for name, dtype, count in layout:
-            # a view of the device buffer for the kernels, one of the host buffer for packing
-            setattr(self, name, wp.array(ptr=self._tool_inputs.ptr + 4 * offset, dtype=dtype, shape=(count,),
-                                         device=dev, copy=False))
-            self._tool_input_views[name] = host[offset:offset + count]
-            offset += count
-        self._tool_input_views["tool_state"] = self._tool_input_views["tool_state"].reshape(e, 16)
-        self._tool_input_views["tool_speed"] = self._tool_input_views["tool_speed"].reshape(e, 1)
+        self._tool_input_views = {"tool_state": host[:e * 16].reshape(e, 16), "tool_speed": host[e * 16:].reshape(e, 1)}
         self._tool_input_views["tool_state"][:, 6] = 1.0  # identity until a pose arrives
         wp.copy(self._tool_inputs, self._tool_inputs_host)
         self.tool_bounds = wp.zeros(e, dtype=wp.vec4, device=dev)
