@@ -263,6 +263,7 @@ def main() -> None:
     dev = solver.device
     n = solver.num_envs * solver.n_per_env
     h = DT / cfg.substeps
+    solver.quiet.zero_()  # every particle's contacts, as the variants (which know no quiet particles) do
     args_solver = solver._contact_args(h, solver.counts_prev, solver.counts)
     reference = wp.zeros(n, dtype=wp.vec3, device=dev)
     args_solver[-2] = reference  # the solver's own delta is left alone

@@ -58,11 +58,12 @@ def plate_tool(voxel=0.002) -> ToolGeometry:
 def make_solver(device: str, envs: int, particles: int, substeps: int, iterations: int, graph: bool,
                 margin: float = GranularConfig.neighbor_margin, lists: str = "auto", scene: str = "collapse",
                 list_steps: int = GranularConfig.neighbor_steps, cell_ratio: float = GranularConfig.grid_cell_ratio,
-                spatial_sort: bool = GranularConfig.spatial_sort):
+                spatial_sort: bool = GranularConfig.spatial_sort, skip_quiet: bool = GranularConfig.skip_quiet):
     """The benchmark scene; returns (solver, poses(k) -> the tool poses of step k)."""
     config = GranularConfig(particles_per_env=particles, substeps=substeps, iterations=iterations,
                             cuda_graph=graph, neighbor_rebuild=lists, neighbor_margin=margin,
-                            neighbor_steps=list_steps, grid_cell_ratio=cell_ratio, spatial_sort=spatial_sort)
+                            neighbor_steps=list_steps, grid_cell_ratio=cell_ratio, spatial_sort=spatial_sort,
+                            skip_quiet=skip_quiet)
     terrain = TerrainGrid(origin=np.array([-0.3, -0.6]), cell=0.005, heights=np.full((241, 281), -0.15, np.float32))
     solver = GranularSolver(config, envs, [terrain] * envs, device=device)
     solver.set_material(1500.0, 0.9, 0.1)
@@ -92,9 +93,10 @@ def make_solver(device: str, envs: int, particles: int, substeps: int, iteration
 
 
 def run(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int, graph: bool,
-        margin: float, lists: str, scene: str, list_steps: int, cell_ratio: float, spatial_sort: bool) -> dict:
+        margin: float, lists: str, scene: str, list_steps: int, cell_ratio: float, spatial_sort: bool,
+        skip_quiet: bool = GranularConfig.skip_quiet) -> dict:
     solver, poses = make_solver(device, envs, particles, substeps, iterations, graph, margin, lists, scene,
-                                list_steps, cell_ratio, spatial_sort)
+                                list_steps, cell_ratio, spatial_sort, skip_quiet)
     warmup = max(5, steps // 10)
     # the lists' quality: contacts they miss, checked after every warm-up step (the collapse's most
     # violent part) and after 10 steps past the timed ones
@@ -109,6 +111,7 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
     steps_per_s = steps / wall
+    quiet_at_end = float(solver.quiet.numpy().mean())  # skipped in the last substep (skip_quiet)
     device_steps_per_s = None
     if solver._graphs:
         # the captured steps replayed alone: the device's rate, without the host's work between steps
@@ -124,7 +127,8 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
     return {"device": device, "scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": "adaptive" if solver.adaptive_lists else solver.config.neighbor_rebuild,
             "neighbor_margin": margin, "neighbor_steps": solver.config.neighbor_steps, "grid_cell_ratio": cell_ratio,
-            "spatial_sort": spatial_sort, "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
+            "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "quiet_at_end": quiet_at_end,
+            "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
             "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
             "unlisted_contacts": unlisted, "unlisted_checked_steps": warmup + 10,
             "wall_s": wall, "steps_per_s": steps_per_s, "device_steps_per_s": device_steps_per_s,
@@ -177,6 +181,8 @@ def main() -> None:
                         help="cell grid width / list radius")
     parser.add_argument("--spatial-sort", nargs="*", default=["on" if GranularConfig.spatial_sort else "off"],
                         choices=["on", "off"], help="store particles in cell order (GranularConfig.spatial_sort)")
+    parser.add_argument("--skip-quiet", nargs="*", default=["on" if GranularConfig.skip_quiet else "off"],
+                        choices=["on", "off"], help="skip quiet particles (GranularConfig.skip_quiet)")
     parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")
     parser.add_argument("--exact-math", action="store_true",
@@ -193,17 +199,18 @@ def main() -> None:
     particles = args.particles or ([100_000] if cuda else [5_000, 20_000])
     steps = args.steps or (300 if cuda else 25)
     results = []
-    for scene, e, n, it, lists, margin, k, ratio, sort in itertools.product(
+    for scene, e, n, it, lists, margin, k, ratio, sort, skip in itertools.product(
             args.scene, envs, particles, args.iterations, args.lists, args.neighbor_margin, args.neighbor_steps,
-            args.cell_ratio, args.spatial_sort):
+            args.cell_ratio, args.spatial_sort, args.skip_quiet):
         adaptive = lists == "adaptive" or (lists == "auto" and cuda)
         if k != args.neighbor_steps[0] and not adaptive:
             continue  # fixed lists rebuild by their own rule: one run is enough
         r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin, lists, scene, k, ratio,
-                sort == "on")
+                sort == "on", skip == "on")
         results.append(r)
         skin = (f"skin {margin:g} r" if r["lists"] != "adaptive" else f"adaptive skins, {k} steps a build") \
-            + (f", cells {ratio:g} x list radius" if ratio != 1.0 else "") + ("" if sort == "on" else ", unsorted")
+            + (f", cells {ratio:g} x list radius" if ratio != 1.0 else "") + ("" if sort == "on" else ", unsorted") \
+            + (f", quiet skipped ({r['quiet_at_end']:.0%} at the end)" if skip == "on" else ", all solved")
         print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
               f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
               f"real-time factor {r['real_time_factor']:.3f}  ({r['listed_per_particle']:.1f} listed per particle, "

@@ -10,9 +10,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+import warp as wp
 from conftest import private_regolith_cache
 
-from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry
+from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry, _mark_quiet
 from regolith_sim.pile import PileConfig, settled_pile, terrain_height
 
 G_MOON = 1.625
@@ -309,6 +310,82 @@ def sample_grid(geometry: ToolGeometry, points):
                 acc += w * v[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
     out[inside] = acc
     return out
+
+
+def expected_quiet(solver) -> np.ndarray:
+    """GranularConfig.skip_quiet's rule in numpy: asleep, and so is every listed neighbour."""
+    n = solver.num_envs * solver.n_per_env
+    asleep = solver.slow_substeps.numpy() >= solver.config.sleep_substeps
+    neighbors, own, extra = solver.neighbors.numpy(), solver.neighbor_count.numpy(), solver.extra_count.numpy()
+    quiet = asleep.copy()
+    for i in np.flatnonzero(asleep):
+        slots = list(range(own[i])) + [solver.config.max_neighbors + k for k in range(min(extra[i], solver.extra_slots))]
+        quiet[i] = all(asleep[neighbors[slot * n + i]] for slot in slots)
+    return quiet
+
+
+@pytest.mark.parametrize("lists", LISTS)
+def test_quiet_particles_are_skipped_and_the_pile_rests_as_before(pile_cache, lists):
+    """A settled pile with skip_quiet: most particles are quiet (asleep among sleeping neighbours)
+    and skipped, the marks follow the rule, and the pile rests as it does with every particle
+    solved: as many asleep, the same positions to a small fraction of a radius."""
+    terrain = flat_terrain()
+    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE), terrain, DT,
+                                            seed=1)
+    runs = {}
+    for skip in (True, False):
+        solver = solver_with(N_PILE, terrain, neighbor_rebuild=lists, skip_quiet=skip)
+        solver.set_state(positions, velocities)
+        for _ in range(100):
+            solver.step(DT)
+        runs[skip] = solver
+    skipping, solving = runs[True], runs[False]
+    assert not solving.quiet.numpy().any()
+    quiet = skipping.quiet.numpy().astype(bool)
+    assert quiet.mean() > 0.5, quiet.mean()
+    # the last substep's marks, against the rule applied to the state that substep started from
+    # (a quiet particle ends it as it began: asleep, where it was)
+    skipping.quiet.zero_()
+    wp.launch(_mark_quiet, N_PILE, [skipping.neighbors, skipping.neighbor_count, skipping.extra_count,
+                                    skipping.config.max_neighbors, skipping.extra_slots, skipping.slow_substeps,
+                                    skipping.config.sleep_substeps, skipping.quiet], device=skipping.device)
+    np.testing.assert_array_equal(skipping.quiet.numpy().astype(bool), expected_quiet(skipping))
+    asleep = [(s.slow_substeps.numpy() >= s.config.sleep_substeps).mean() for s in (skipping, solving)]
+    assert abs(asleep[0] - asleep[1]) < 0.02, asleep
+    apart = np.linalg.norm(skipping.positions() - solving.positions(), axis=-1)
+    radius = GranularConfig.radius
+    # (CPU: 0.003 and 0.015 radius)
+    assert np.percentile(apart, 99) < 0.02 * radius and apart.max() < 0.1 * radius, (np.percentile(apart, 99), apart.max())
+
+
+@pytest.mark.parametrize("lists", LISTS)
+def test_a_tool_digs_into_a_quiet_pile(pile_cache, lists):
+    """A cup swept at 1 m/s through a pile at rest, whose particles are mostly quiet (skipped):
+    it wakes what it touches and no particle centre enters its walls or the ground."""
+    terrain = flat_terrain()
+    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE), terrain, DT,
+                                            seed=1)
+    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
+    solver = solver_with(N_PILE, terrain, tools=[geometry], neighbor_rebuild=lists)
+    solver.set_state(positions, velocities)
+    speed, tool_z = 1.0, float(np.percentile(positions[:, 2], 60))
+    x_tool = float(positions[:, 0].min()) - 0.03
+    park = np.array([x_tool, 0.0, tool_z])
+    for _ in range(40):  # the pile goes quiet around the parked cup
+        solver.step(DT, [(park, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3), park)])
+    assert solver.quiet.numpy().mean() > 0.5
+    radius = solver.config.radius
+    while x_tool < positions[:, 0].max():
+        position = np.array([x_tool, 0.0, tool_z])
+        solver.step(DT, [(position, np.array([0.0, 0.0, 0.0, 1.0]), np.array([speed, 0.0, 0.0]), np.zeros(3),
+                          position)])
+        x_tool += speed * DT
+        p = solver.positions()[0]
+        d = sample_grid(geometry, p - (position + np.array([speed * DT, 0.0, 0.0])))
+        assert d.min() > 0.0, f"a particle centre is inside the wall (sdf {d.min():.4f} m) at x={x_tool:.3f}"
+        assert np.min(p[:, 2] - terrain_height(terrain, p[:, 0], p[:, 1])) > 0.25 * radius
+    moved = np.linalg.norm(solver.positions()[0] - positions, axis=1)
+    assert (moved > 2 * radius).sum() > 20  # the cup dug through, not past, the pile
 
 
 # ------------------------------------------------------------------------------ conservation

@@ -25,6 +25,16 @@ Each physics step is split into `substeps`. Per substep of length h:
                    substeps in a row that rests on other particles and does not touch the tool is put
                    back where it was (sleeping, Macklin 2014, 4.5), which stops the slow creep of a
                    Jacobi-solved pile; free-flying particles and particles the tool pushes never sleep
+  Quiet particles (GranularConfig.skip_quiet): a sleeping particle whose listed neighbours all sleep
+  too would only be put back where it was at the substep's end, so each substep marks them first
+  and skips their contact pass and shape projections. Their sleeping neighbours still see them
+  move within the substep as they would: a quiet particle replays where it stood after each
+  iteration of the last substep in which it was solved (its neighbourhood asleep, every substep
+  of a sleeping region repeats the one before). Without the replay, sleeping particles at the
+  quiet region's edge (held by a still neighbour against the sag of the others) woke, and the
+  quiet region shrank from 94% to 50% of a settled pile. The tool is still tested against quiet
+  particles; one it touches is solved and wakes. Awake particles never neighbour a quiet one (an
+  awake neighbour makes a particle not quiet), so they move as without skipping.
 
 Friction at position level (Macklin 2014, eq. 24): with penetration d and relative tangential
 displacement dt over the substep, remove dt entirely if |dt| < mu_s d (static), else remove
@@ -137,6 +147,12 @@ class GranularConfig:
     # 16 envs x 100k on an H200: device steps 3-6% faster (piles spawn in lattice order, which
     # already gave most of the locality); on a 2-core CPU, 20k particles: the same within noise.
     spatial_sort: bool = True
+    # Skip quiet particles (asleep, and so is every listed neighbour) in each substep's contact
+    # pass and shape projections (see the module's docstring): 94% of a settled 20k pile after
+    # 0.2 s at rest (CPU), as many asleep as without skipping (98%), positions within 1e-5 m.
+    # Once a tool has woken a pile, fewer are quiet: 11% of that pile after a plate pushed 20 cm
+    # through it (as many awake as without skipping).
+    skip_quiet: bool = True
     cuda_graph: bool = True  # capture each physics step in a CUDA graph on CUDA devices
 
 
@@ -366,9 +382,10 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
 def _gather_particles(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3),
                       inv_mass: wp.array(dtype=float), counts: wp.array(dtype=wp.int32),
                       slow_substeps: wp.array(dtype=wp.int32), particle_id: wp.array(dtype=wp.int32),
-                      x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
+                      path: wp.array(dtype=wp.vec3), x_out: wp.array(dtype=wp.vec3), v_out: wp.array(dtype=wp.vec3),
                       inv_mass_out: wp.array(dtype=float), counts_out: wp.array(dtype=wp.int32),
-                      slow_out: wp.array(dtype=wp.int32), id_out: wp.array(dtype=wp.int32)):
+                      slow_out: wp.array(dtype=wp.int32), id_out: wp.array(dtype=wp.int32),
+                      path_out: wp.array(dtype=wp.vec3), iterations: int):
     """Spatial sort: slot t receives the particle at slot order[t] (the cell grid's sorted order),
     with everything it carries from step to step; order[t] becomes t, since the grid now describes
     the sorted storage (each thread reads and writes only its own entry)."""
@@ -380,6 +397,8 @@ def _gather_particles(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3
     counts_out[t] = counts[s]
     slow_out[t] = slow_substeps[s]
     id_out[t] = particle_id[s]
+    for k in range(iterations):
+        path_out[t * iterations + k] = path[s * iterations + k]
     order[t] = t
 
 
@@ -446,6 +465,27 @@ def _max_displacement(x: wp.array(dtype=wp.vec3), x_listed: wp.array(dtype=wp.ve
 
 
 @wp.kernel
+def _mark_quiet(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
+                extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
+                slow_substeps: wp.array(dtype=wp.int32), sleep_substeps: int, quiet: wp.array(dtype=wp.int32)):
+    """quiet[i] = 1 where particle i sleeps and so does every particle in its list (at a substep's
+    start, before anything moves)."""
+    i = wp.tid()
+    quiet[i] = 0
+    if slow_substeps[i] < sleep_substeps:
+        return
+    n = neighbor_count.shape[0]
+    own = neighbor_count[i]
+    for k in range(own + wp.min(extra_count[i], extra_slots)):
+        slot = k
+        if k >= own:
+            slot = max_neighbors + k - own
+        if slow_substeps[neighbors[slot * n + i]] < sleep_substeps:
+            return
+    quiet[i] = 1
+
+
+@wp.kernel
 def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
                        extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
                        x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
@@ -453,8 +493,13 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
                        friction: wp.array(dtype=float), cohesion: wp.array(dtype=float),
                        gravity: wp.array(dtype=wp.vec3), h: float, n_per_env: int, radius: float,
                        cohesion_gap: float, kinetic_ratio: float, relaxation: float,
-                       shock: float, delta: wp.array(dtype=wp.vec3), counts: wp.array(dtype=wp.int32)):
+                       shock: float, quiet: wp.array(dtype=wp.int32), delta: wp.array(dtype=wp.vec3),
+                       counts: wp.array(dtype=wp.int32)):
     i = wp.tid()
+    if quiet[i] != 0:  # no correction; its count stands for the averaging of its neighbours
+        delta[i] = wp.vec3()
+        counts[i] = counts_prev[i]
+        return
     n = neighbor_count.shape[0]
     e = i // n_per_env
     xi = x[i]
@@ -599,9 +644,12 @@ def _shape_contacts(
         # outputs: impulse and angular impulse (about the tool COM) that the particles apply to the tool,
         # and which particles touch it
         tool_impulse: wp.array(dtype=wp.vec3), tool_angular_impulse: wp.array(dtype=wp.vec3),
-        touches_tool: wp.array(dtype=wp.int32), dx: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3)):
+        touches_tool: wp.array(dtype=wp.int32), dx: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
+        quiet: wp.array(dtype=wp.int32), sleep_path: wp.array(dtype=wp.vec3), iteration: int, iterations: int):
     """First applies the particle-particle corrections of this iteration (delta), then projects
-    each particle out of the shapes (one pass over the particles instead of two)."""
+    each particle out of the shapes (one pass over the particles instead of two), and records where
+    it stands (sleep_path). A quiet particle replays its recorded path instead; only the tool is
+    tested against it, and one that the tool touches is solved."""
     i = wp.tid()
     touches_tool[i] = 0
     if inv_mass[i] == 0.0:
@@ -614,6 +662,7 @@ def _shape_contacts(
     xp = x_prev[i]
     x_in = xi
     xp_in = xp
+    touched = int(0)
 
     # --- tool (moving): signed distance in the tool frame
     if tool_active[e] != 0:
@@ -637,8 +686,12 @@ def _shape_contacts(
                 impulse = -(corr - old) / (inv_mass[i] * h)
                 contact_point = xi - normal * radius
                 touches_tool[i] = 1
+                touched = 1
                 wp.atomic_add(tool_impulse, e, impulse)
                 wp.atomic_add(tool_angular_impulse, e, wp.cross(contact_point - tool_com[k], impulse))
+    if quiet[i] != 0 and touched == 0:
+        x[i] = xp + sleep_path[i * iterations + iteration]
+        return
 
     # --- pedestal box
     local = xi - ped_center
@@ -681,6 +734,7 @@ def _shape_contacts(
     xi = wp.vec3(wp.clamp(xi[0], x_lo, x_hi), wp.clamp(xi[1], y_lo, y_hi), xi[2])
     x[i] = xi
     x_prev[i] = xp
+    sleep_path[i * iterations + iteration] = xi - xp
     # what changes velocity: the pair corrections (added as computed: rounded into positions near
     # 0.5 m they would lose their pairwise balance) plus the shape's change minus its
     # pre-existing-penetration part
@@ -692,9 +746,14 @@ def _update_velocities(x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec
                        v: wp.array(dtype=wp.vec3), dx: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=float),
                        contacts: wp.array(dtype=wp.int32), touches_tool: wp.array(dtype=wp.int32),
                        gravity: wp.array(dtype=wp.vec3), n_per_env: int, h: float, sleep_threshold: float,
-                       sleep_substeps: int, slow_substeps: wp.array(dtype=wp.int32), max_speed: float):
+                       sleep_substeps: int, slow_substeps: wp.array(dtype=wp.int32), max_speed: float,
+                       quiet: wp.array(dtype=wp.int32)):
     i = wp.tid()
     if inv_mass[i] == 0.0:
+        v[i] = wp.vec3()
+        return
+    if quiet[i] != 0 and touches_tool[i] == 0:  # put back, and stays asleep
+        x[i] = x_prev[i]
         v[i] = wp.vec3()
         return
     # v = (x - x_prev) / h, but summed from the small corrections instead of subtracting two
@@ -819,6 +878,10 @@ class GranularSolver:
         self.query_radius = wp.zeros(n, dtype=float, device=dev)
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
         self.slow_substeps = wp.zeros(n, dtype=wp.int32, device=dev)   # toward sleep_substeps
+        self.quiet = wp.zeros(n, dtype=wp.int32, device=dev)  # skipped this substep (skip_quiet)
+        # where each particle stood after each iteration of the last substep it was solved in,
+        # relative to x_prev: a quiet particle's neighbours see it go the same way again
+        self.sleep_path = wp.zeros(n * config.iterations, dtype=wp.vec3, device=dev)
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
         # spatial sort: the particle (index as set_state() gave it) in each storage slot, and the
         # buffers a sort gathers into before copying back (recorded launches and captured graphs
@@ -827,7 +890,8 @@ class GranularSolver:
         self._stored_in_order = True  # particle_id is the identity (no sort since set_state())
         self._gathered = (wp.zeros(n, dtype=wp.vec3, device=dev), wp.zeros(n, dtype=wp.vec3, device=dev),
                           wp.zeros(n, dtype=float, device=dev), wp.zeros(n, dtype=wp.int32, device=dev),
-                          wp.zeros(n, dtype=wp.int32, device=dev), wp.zeros(n, dtype=wp.int32, device=dev))
+                          wp.zeros(n, dtype=wp.int32, device=dev), wp.zeros(n, dtype=wp.int32, device=dev),
+                          wp.zeros(n * config.iterations, dtype=wp.vec3, device=dev))
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
         # the captured physics steps (CUDA), by (dt, the steps its list build serves, 0: no build);
         # made anew when buffers are replaced
@@ -899,6 +963,7 @@ class GranularSolver:
         self.friction_values[envs] = friction
         self.cohesion_values[envs] = cohesion
         self._upload_material()
+        self._wake(envs)
 
     def set_gravity(self, magnitude, env=None) -> None:
         envs = self._envs(env)
@@ -907,6 +972,14 @@ class GranularSolver:
             raise ValueError(f"gravity magnitude must be finite and >= 0, got {magnitude}")
         self.gravity_values[envs] = magnitude
         self._upload_material()
+        self._wake(envs)
+
+    def _wake(self, envs) -> None:
+        """Sleeping particles of these environments wake: what they rest on changed (material,
+        gravity, terrain), and a quiet particle would not notice by itself."""
+        zeros = wp.zeros(self.n_per_env, dtype=wp.int32, device=self.device)
+        for e in envs:
+            wp.copy(self.slow_substeps, zeros, dest_offset=int(e) * self.n_per_env, count=self.n_per_env)
 
     def _upload_material(self) -> None:
         self.inv_mass.assign(np.repeat(1.0 / self.particle_mass, self.n_per_env).astype(np.float32))
@@ -921,6 +994,7 @@ class GranularSolver:
             raise ValueError("all environments' terrains must share one grid shape and cell size")
         self.terrains[env] = terrain
         self._upload_terrains()
+        self._wake([env])
 
     def _upload_terrains(self) -> None:
         self.heights.assign(np.concatenate([t.heights.astype(np.float32).ravel() for t in self.terrains]))
@@ -992,8 +1066,7 @@ class GranularSolver:
         for dest, src in ((self.x, positions), (self.x_prev, positions), (self.v, vel)):
             wp.copy(dest, wp.array(src, dtype=wp.vec3, device=self.device), dest_offset=offset,
                     count=self.n_per_env)
-        wp.copy(self.slow_substeps, wp.zeros(self.n_per_env, dtype=wp.int32, device=self.device),
-                dest_offset=offset, count=self.n_per_env)
+        self._wake([env])
         # the environment's slots in the given order again (environments never mix: each keeps its block)
         ids = np.arange(offset, offset + self.n_per_env, dtype=np.int32)
         wp.copy(self.particle_id, wp.array(ids, dtype=wp.int32, device=self.device), dest_offset=offset,
@@ -1099,7 +1172,7 @@ class GranularSolver:
                 self.x, self.x_prev, self.inv_mass,
                 counts_prev, self.friction, self.cohesion, self.gravity, h, self.n_per_env, cfg.radius,
                 cfg.cohesion_range * cfg.radius, cfg.kinetic_friction_ratio, cfg.relaxation,
-                cfg.shock_propagation, self.delta, counts]
+                cfg.shock_propagation, self.quiet, self.delta, counts]
 
     def _count_contacts(self, dt: float) -> None:
         """New state: count contacts before the first solve, so that it averages like the others
@@ -1110,7 +1183,8 @@ class GranularSolver:
         self._build_lists(dt, span)
         self._lists_built(span)
         # into the buffer the first solve reads (the counts do not depend on what they overwrite;
-        # the corrections, which do, are discarded)
+        # the corrections, which do, are discarded); every particle counts, none is quiet yet
+        self.quiet.zero_()
         args = self._contact_args(dt / cfg.substeps, self.counts_prev, self.counts_prev)
         wp.launch(_particle_contacts, self.num_envs * self.n_per_env, args, device=self.device)
         self._counts_valid = True
@@ -1152,9 +1226,12 @@ class GranularSolver:
             launches.append(wp.launch(kernel, n, args, device=self.device, record_cmd=True))
 
         for sub in range(cfg.substeps):
+            if cfg.skip_quiet:
+                record(_mark_quiet, [self.neighbors, self.neighbor_count, self.extra_count, cfg.max_neighbors,
+                                     self.extra_slots, self.slow_substeps, cfg.sleep_substeps, self.quiet])
             record(_predict, [self.x, self.v, self.x_prev, self.dx, self.inv_mass, self.gravity, self.n_per_env, h,
                               max_disp])
-            for _ in range(cfg.iterations):
+            for it in range(cfg.iterations):
                 record(_particle_contacts, self._contact_args(h, counts_prev, counts))
                 counts, counts_prev = counts_prev, counts
                 record(_shape_contacts,
@@ -1163,10 +1240,11 @@ class GranularSolver:
                         wp.vec3(*self.pedestal.center), wp.vec3(*self.pedestal.half_extents), self.tool_active, sub,
                         cfg.substeps, self.tool_pos, self.tool_rot, self.tool_lin_vel, self.tool_ang_vel,
                         self.tool_com, self.sdf, *self.s_dims, self.s_origin, self.s_voxel, self.tool_impulse,
-                        self.tool_angular_impulse, self.touches_tool, self.dx, self.delta])
+                        self.tool_angular_impulse, self.touches_tool, self.dx, self.delta, self.quiet,
+                        self.sleep_path, it, cfg.iterations])
             record(_update_velocities, [self.x, self.x_prev, self.v, self.dx, self.inv_mass, counts_prev,
                                         self.touches_tool, self.gravity, self.n_per_env, h, cfg.sleep_threshold,
-                                        cfg.sleep_substeps, self.slow_substeps, cfg.max_speed])
+                                        cfg.sleep_substeps, self.slow_substeps, cfg.max_speed, self.quiet])
         # where the latest counts are after a whole step (the next step reads self.counts_prev)
         self._end_counts = (counts, counts_prev)
         return launches
@@ -1250,9 +1328,10 @@ class GranularSolver:
         """Storage into the order of the cell grid just built (GranularConfig.spatial_sort). What a
         particle carries between steps moves with it; x_prev, dx, delta and touches_tool are rewritten
         within every substep before they are read. Called at a step's start (capturable)."""
-        stored = (self.x, self.v, self.inv_mass, self.counts_prev, self.slow_substeps, self.particle_id)
-        wp.launch(_gather_particles, self.num_envs * self.n_per_env, [self.grid.sorted_ids, *stored, *self._gathered],
-                  device=self.device)
+        stored = (self.x, self.v, self.inv_mass, self.counts_prev, self.slow_substeps, self.particle_id,
+                  self.sleep_path)
+        wp.launch(_gather_particles, self.num_envs * self.n_per_env,
+                  [self.grid.sorted_ids, *stored, *self._gathered, self.config.iterations], device=self.device)
         for dest, src in zip(stored, self._gathered):
             wp.copy(dest, src)
 
