@@ -420,6 +420,15 @@ def _sort_extra_slots(neighbors: wp.array(dtype=wp.int32), extra_count: wp.array
         neighbors[(max_neighbors + b + 1) * n + i] = value
 
 
+@wp.func
+def _list_slot(k: int, own: int, max_neighbors: int):
+    """Slot of a particle's k-th listed neighbour: its own query's first, then the extra slots
+    (after max_neighbors) that faster partners entered."""
+    if k < own:
+        return k
+    return max_neighbors + k - own
+
+
 @wp.kernel
 def _unlisted_contacts(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dtype=wp.vec3),
                        cell_start: wp.array(dtype=wp.int32), cell_end: wp.array(dtype=wp.int32), dim: int,
@@ -447,9 +456,7 @@ def _unlisted_contacts(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(
                         continue
                     found = int(0)
                     for k in range(listed):
-                        slot = k
-                        if k >= own:
-                            slot = max_neighbors + k - own
+                        slot = _list_slot(k, own, max_neighbors)
                         if neighbors[slot * n + i] == j:
                             found = 1
                     if found == 0:
@@ -477,10 +484,7 @@ def _mark_quiet(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dt
     n = neighbor_count.shape[0]
     own = neighbor_count[i]
     for k in range(own + wp.min(extra_count[i], extra_slots)):
-        slot = k
-        if k >= own:
-            slot = max_neighbors + k - own
-        if slow_substeps[neighbors[slot * n + i]] < sleep_substeps:
+        if slow_substeps[neighbors[_list_slot(k, own, max_neighbors) * n + i]] < sleep_substeps:
             return
     quiet[i] = 1
 
@@ -519,10 +523,7 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
     # division made whole steps 2% faster on an H200. Both threads of a pair compute the same values
     # (d2, dist, wi + wj) and exactly opposite normals, so pair corrections stay equal and opposite.
     for k in range(own + wp.min(extra_count[i], extra_slots)):
-        slot = k
-        if k >= own:
-            slot = max_neighbors + k - own
-        j = neighbors[slot * n + i]
+        j = neighbors[_list_slot(k, own, max_neighbors) * n + i]
         xj = x[j]
         d = xi - xj
         d2 = wp.dot(d, d)
