@@ -137,11 +137,12 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
 
 
 def profile(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int,
-            margin: float, lists: str, scene: str, list_steps: int, spatial_sort: bool) -> dict:
+            margin: float, lists: str, scene: str, list_steps: int, spatial_sort: bool, skip_quiet: bool) -> dict:
     """GPU time per kernel over `steps` steps, launched one by one (no graph) and timed by CUDA
     events (Warp's ScopedTimer): which kernels limit a step."""
     solver, poses = make_solver(device, envs, particles, substeps, iterations, graph=False, margin=margin,
-                                lists=lists, scene=scene, list_steps=list_steps, spatial_sort=spatial_sort)
+                                lists=lists, scene=scene, list_steps=list_steps, spatial_sort=spatial_sort,
+                                skip_quiet=skip_quiet)
     for k in range(5):
         solver.step(DT, poses(k))
     wp.synchronize_device(device)
@@ -160,7 +161,8 @@ def profile(device: str, envs: int, particles: int, steps: int, substeps: int, i
         print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  {k['launches_per_step']:5.1f}x  {k['name']}")
     return {"scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": lists, "neighbor_margin": margin, "neighbor_steps": list_steps,
-            "spatial_sort": spatial_sort, "steps": steps, "gpu_ms_per_step": gpu_ms / steps, "kernels": kernels}
+            "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "steps": steps, "gpu_ms_per_step": gpu_ms / steps,
+            "kernels": kernels}
 
 
 def main() -> None:
@@ -218,11 +220,12 @@ def main() -> None:
               + (f"; device alone {r['device_steps_per_s']:.1f} steps/s)" if r["device_steps_per_s"] else ")"), flush=True)
     profiles = []
     if args.profile and cuda:
-        for e, sort in itertools.product(envs, args.spatial_sort):
-            print(f"{args.device} {e} env x {particles[-1]} particles, spatial sort {sort}, GPU time per kernel:")
+        for e, sort, skip in itertools.product(envs, args.spatial_sort, args.skip_quiet):
+            print(f"{args.device} {e} env x {particles[-1]} particles, spatial sort {sort}, skip quiet {skip}, "
+                  "GPU time per kernel:")
             profiles.append(profile(args.device, e, particles[-1], 20, args.substeps, args.iterations[0],
                                     args.neighbor_margin[0], args.lists[0], args.scene[0], args.neighbor_steps[0],
-                                    sort == "on"))
+                                    sort == "on", skip == "on"))
     name = wp.get_device(args.device).name
     out = args.out or ROOT / "benchmarks" / "results" / f"granular_{'cuda' if cuda else 'cpu'}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
