@@ -58,12 +58,13 @@ def plate_tool(voxel=0.002) -> ToolGeometry:
 def make_solver(device: str, envs: int, particles: int, substeps: int, iterations: int, graph: bool,
                 margin: float = GranularConfig.neighbor_margin, lists: str = "auto", scene: str = "collapse",
                 list_steps: int = GranularConfig.neighbor_steps, cell_ratio: float = GranularConfig.grid_cell_ratio,
-                spatial_sort: bool = GranularConfig.spatial_sort, skip_quiet: bool = GranularConfig.skip_quiet):
+                spatial_sort: bool = GranularConfig.spatial_sort, skip_quiet: bool = GranularConfig.skip_quiet,
+                keep_lists: bool = GranularConfig.keep_resting_lists):
     """The benchmark scene; returns (solver, poses(k) -> the tool poses of step k)."""
     config = GranularConfig(particles_per_env=particles, substeps=substeps, iterations=iterations,
                             cuda_graph=graph, neighbor_rebuild=lists, neighbor_margin=margin,
                             neighbor_steps=list_steps, grid_cell_ratio=cell_ratio, spatial_sort=spatial_sort,
-                            skip_quiet=skip_quiet)
+                            skip_quiet=skip_quiet, keep_resting_lists=keep_lists)
     terrain = TerrainGrid(origin=np.array([-0.3, -0.6]), cell=0.005, heights=np.full((241, 281), -0.15, np.float32))
     solver = GranularSolver(config, envs, [terrain] * envs, device=device)
     solver.set_material(1500.0, 0.9, 0.1)
@@ -94,9 +95,10 @@ def make_solver(device: str, envs: int, particles: int, substeps: int, iteration
 
 def run(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int, graph: bool,
         margin: float, lists: str, scene: str, list_steps: int, cell_ratio: float, spatial_sort: bool,
-        skip_quiet: bool = GranularConfig.skip_quiet) -> dict:
+        skip_quiet: bool = GranularConfig.skip_quiet,
+        keep_lists: bool = GranularConfig.keep_resting_lists) -> dict:
     solver, poses = make_solver(device, envs, particles, substeps, iterations, graph, margin, lists, scene,
-                                list_steps, cell_ratio, spatial_sort, skip_quiet)
+                                list_steps, cell_ratio, spatial_sort, skip_quiet, keep_lists)
     warmup = max(5, steps // 10)
     # the lists' quality: contacts they miss, checked after every warm-up step (the collapse's most
     # violent part) and after 10 steps past the timed ones
@@ -112,6 +114,7 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
     wall = time.perf_counter() - t0
     steps_per_s = steps / wall
     quiet_at_end = float(solver.quiet.numpy().mean())  # skipped in the last substep (skip_quiet)
+    kept_at_end = float(solver.keep.numpy().mean())  # kept their lists at the last build
     device_steps_per_s = None
     if solver._graphs:
         # the captured steps replayed alone: the device's rate, without the host's work between steps
@@ -128,6 +131,7 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
             "iterations": iterations, "lists": "adaptive" if solver.adaptive_lists else solver.config.neighbor_rebuild,
             "neighbor_margin": margin, "neighbor_steps": solver.config.neighbor_steps, "grid_cell_ratio": cell_ratio,
             "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "quiet_at_end": quiet_at_end,
+            "keep_resting_lists": keep_lists, "sort_every": solver.config.sort_every, "kept_at_end": kept_at_end,
             "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
             "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
             "unlisted_contacts": unlisted, "unlisted_checked_steps": warmup + 10,
@@ -137,12 +141,13 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
 
 
 def profile(device: str, envs: int, particles: int, steps: int, substeps: int, iterations: int,
-            margin: float, lists: str, scene: str, list_steps: int, spatial_sort: bool, skip_quiet: bool) -> dict:
+            margin: float, lists: str, scene: str, list_steps: int, spatial_sort: bool, skip_quiet: bool,
+            keep_lists: bool) -> dict:
     """GPU time per kernel over `steps` steps, launched one by one (no graph) and timed by CUDA
     events (Warp's ScopedTimer): which kernels limit a step."""
     solver, poses = make_solver(device, envs, particles, substeps, iterations, graph=False, margin=margin,
                                 lists=lists, scene=scene, list_steps=list_steps, spatial_sort=spatial_sort,
-                                skip_quiet=skip_quiet)
+                                skip_quiet=skip_quiet, keep_lists=keep_lists)
     for k in range(5):
         solver.step(DT, poses(k))
     wp.synchronize_device(device)
@@ -161,7 +166,8 @@ def profile(device: str, envs: int, particles: int, steps: int, substeps: int, i
         print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  {k['launches_per_step']:5.1f}x  {k['name']}")
     return {"scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": lists, "neighbor_margin": margin, "neighbor_steps": list_steps,
-            "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "steps": steps, "gpu_ms_per_step": gpu_ms / steps,
+            "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "keep_resting_lists": keep_lists, "steps": steps,
+            "gpu_ms_per_step": gpu_ms / steps,
             "kernels": kernels}
 
 
@@ -185,6 +191,9 @@ def main() -> None:
                         choices=["on", "off"], help="store particles in cell order (GranularConfig.spatial_sort)")
     parser.add_argument("--skip-quiet", nargs="*", default=["on" if GranularConfig.skip_quiet else "off"],
                         choices=["on", "off"], help="skip quiet particles (GranularConfig.skip_quiet)")
+    parser.add_argument("--keep-lists", nargs="*", default=["on" if GranularConfig.keep_resting_lists else "off"],
+                        choices=["on", "off"], help="resting particles keep their adaptive lists "
+                        "(GranularConfig.keep_resting_lists)")
     parser.add_argument("--scene", nargs="*", default=["collapse"], choices=["collapse", "settled"])
     parser.add_argument("--no-graph", action="store_true", help="CUDA: launch kernels one by one")
     parser.add_argument("--exact-math", action="store_true",
@@ -201,18 +210,19 @@ def main() -> None:
     particles = args.particles or ([100_000] if cuda else [5_000, 20_000])
     steps = args.steps or (300 if cuda else 25)
     results = []
-    for scene, e, n, it, lists, margin, k, ratio, sort, skip in itertools.product(
+    for scene, e, n, it, lists, margin, k, ratio, sort, skip, keep in itertools.product(
             args.scene, envs, particles, args.iterations, args.lists, args.neighbor_margin, args.neighbor_steps,
-            args.cell_ratio, args.spatial_sort, args.skip_quiet):
+            args.cell_ratio, args.spatial_sort, args.skip_quiet, args.keep_lists):
         adaptive = lists == "adaptive" or (lists == "auto" and cuda)
         if k != args.neighbor_steps[0] and not adaptive:
             continue  # fixed lists rebuild by their own rule: one run is enough
         r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin, lists, scene, k, ratio,
-                sort == "on", skip == "on")
+                sort == "on", skip == "on", keep == "on")
         results.append(r)
         skin = (f"skin {margin:g} r" if r["lists"] != "adaptive" else f"adaptive skins, {k} steps a build") \
             + (f", cells {ratio:g} x list radius" if ratio != 1.0 else "") + ("" if sort == "on" else ", unsorted") \
-            + (f", quiet skipped ({r['quiet_at_end']:.0%} at the end)" if skip == "on" else ", all solved")
+            + (f", quiet skipped ({r['quiet_at_end']:.0%} at the end)" if skip == "on" else ", all solved") \
+            + (f", resting lists kept ({r['kept_at_end']:.0%} at the last build)" if keep == "on" and adaptive else "")
         print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
               f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
               f"real-time factor {r['real_time_factor']:.3f}  ({r['listed_per_particle']:.1f} listed per particle, "
@@ -220,12 +230,12 @@ def main() -> None:
               + (f"; device alone {r['device_steps_per_s']:.1f} steps/s)" if r["device_steps_per_s"] else ")"), flush=True)
     profiles = []
     if args.profile and cuda:
-        for e, sort, skip in itertools.product(envs, args.spatial_sort, args.skip_quiet):
+        for e, sort, skip, keep in itertools.product(envs, args.spatial_sort, args.skip_quiet, args.keep_lists):
             print(f"{args.device} {e} env x {particles[-1]} particles, spatial sort {sort}, skip quiet {skip}, "
-                  "GPU time per kernel:")
+                  f"keep resting lists {keep}, GPU time per kernel:")
             profiles.append(profile(args.device, e, particles[-1], 20, args.substeps, args.iterations[0],
                                     args.neighbor_margin[0], args.lists[0], args.scene[0], args.neighbor_steps[0],
-                                    sort == "on", skip == "on"))
+                                    sort == "on", skip == "on", keep == "on"))
     name = wp.get_device(args.device).name
     out = args.out or ROOT / "benchmarks" / "results" / f"granular_{'cuda' if cuda else 'cpu'}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

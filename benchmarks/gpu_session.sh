@@ -7,7 +7,8 @@
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
 # Parts: (1) granular, 16 envs x 100k, settled and collapse scenes, one-step adaptive lists, quiet
-# particles skipped and not (skip_quiet on / off), at the solver's default 4 substeps x 4 iterations, then GPU time per kernel of the settled scene; (2) the granular tests on CUDA; (3) both scenes
+# particles skipped and not (skip_quiet on / off), resting lists kept and not (keep_resting_lists),
+# at the solver's default 4 substeps x 4 iterations, then GPU time per kernel of the settled scene; (2) the granular tests on CUDA; (3) both scenes
 # on the staged old solver (.stage/old) at 4 x 2, for an A/B on one card (e4a473f's lists serve one
 # step each: it has no --neighbor-steps); (4) this solver at 4 x 2 (part 3's setting) and at 2 x 4 and
 # 2 x 2 (the cheaper settings of README's table), skip_quiet on and off; (5) with DREAMER=1, DreamerV3 training throughput
@@ -36,11 +37,11 @@ B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --lists a
 
 part "granular, this solver"
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 \
-  --skip-quiet on off --out "$OUT/granular_new.json"; check "granular, this solver"
+  --skip-quiet on off --keep-lists on off --out "$OUT/granular_new.json"; check "granular, this solver"
 if [[ $DEVICE == cuda* ]]; then
-  part "granular, GPU time per kernel, settled scene, quiet particles skipped and not (a second round of part 1)"
-  PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled --neighbor-steps 1 --skip-quiet on off \
-    --profile --out "$OUT/granular_profile.json"; check "granular profile"
+  part "granular, GPU time per kernel, settled scene, quiet particles skipped, resting lists kept and not (a second round of part 1)"
+  PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled --neighbor-steps 1 --skip-quiet on \
+    --keep-lists on off --profile --out "$OUT/granular_profile.json"; check "granular profile"
 fi
 part "granular tests"
 PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
@@ -53,9 +54,9 @@ if [[ -d .stage/old ]]; then
 fi
 part "granular, this solver, 4 x 2, 2 x 4 and 2 x 2"
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 4 --iterations 2 --scene settled collapse \
-  --neighbor-steps 1 --skip-quiet on off --out "$OUT/granular_new_4x2.json"; check "granular, 4 x 2"
+  --neighbor-steps 1 --skip-quiet on off --keep-lists on off --out "$OUT/granular_new_4x2.json"; check "granular, 4 x 2"
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 2 --iterations 4 2 --scene settled collapse \
-  --neighbor-steps 1 --skip-quiet on off --out "$OUT/granular_new_2_substeps.json"; check "granular, 2 substeps"
+  --neighbor-steps 1 --skip-quiet on off --keep-lists on off --out "$OUT/granular_new_2_substeps.json"; check "granular, 2 substeps"
 if [[ $DEVICE == cuda* && -n ${DREAMER:-} ]]; then
   part "DreamerV3 training throughput"
   PYTHONPATH=$new_path python benchmarks/bench_dreamer.py --device cuda --parts throughput --variants compiled \

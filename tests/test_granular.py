@@ -535,34 +535,19 @@ def test_environments_do_not_interact(lists):
     np.testing.assert_array_equal(beside, first_env())
 
 
-def test_adaptive_lists_hold_every_pair_their_skins_need():
-    """Adaptive lists against a brute-force pair search: particle i lists j exactly when
-    |xi - xj| < interaction + floor + factor dt (the pair's closing speed + the tool's surface speed
-    for each of them near the tool), once, and then j lists i. Resting, slow, fast and tool-side particles mix,
-    so the faster partner often has to enter pairs into the slower one's list."""
-    rng = np.random.default_rng(11)
-    n = 1500
-    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
-    solver = solver_with(n, flat_terrain(z=-5.0), tools=[geometry], neighbor_rebuild="adaptive")
+def adaptive_list_rule(solver, x, v, tool_at, tool_velocity, geometry):
+    """The pairs one-step adaptive lists must and must not hold for state (x, v) and a tool
+    translating from tool_at, by brute force: i lists j exactly when |xi - xj| < interaction +
+    floor + factor dt (the pair's closing speed + the tool's surface speed for each of them near the
+    tool). Returns (must, must_not, near the tool), (n, n) masks by particle index."""
     cfg, r = solver.config, solver.config.radius
-    positions = gas(n, r, rng)
-    velocities = np.zeros((n, 3))
-    moving = rng.random(n) < 0.5
-    velocities[moving] = rng.normal(0.0, 0.4, (moving.sum(), 3)) * rng.random((moving.sum(), 1)) ** 2
-    tool_at = positions.mean(axis=0) + np.array([0.13, 0.0, 0.0])  # its reach covers part of the gas
-    tool_velocity = np.array([0.0, 0.6, 0.0])
-    solver.set_state(positions, velocities)
-    solver.set_gravity(0.0)
-    # the lists of a step are built from the state at its start: the state just set
-    solver.step(DT, [(tool_at, np.array([0.0, 0.0, 0.0, 1.0]), tool_velocity, np.zeros(3), tool_at)])
-    x, v = positions.astype(np.float32).astype(np.float64), velocities.astype(np.float32).astype(np.float64)
+    x, v = np.asarray(x, np.float32).astype(np.float64), np.asarray(v, np.float32).astype(np.float64)
     base = 2.0 * r + cfg.cohesion_range * r + cfg.adaptive_skin_floor * r
     speed_dt = cfg.adaptive_speed_factor * DT
     half = 0.5 * geometry.voxel * (np.array(geometry.values.shape) - 1)
     center, bound = tool_at + geometry.origin + half, np.linalg.norm(half)
     tool_speed = np.linalg.norm(tool_velocity)
     near = np.linalg.norm(x - center, axis=1) < bound + 4.0 * base + speed_dt * tool_speed
-    assert 20 < near.sum() < n - 20
     t = np.where(near, tool_speed, 0.0)
     offset = x[:, None] - x[None]
     d = np.linalg.norm(offset, axis=2)
@@ -570,9 +555,13 @@ def test_adaptive_lists_hold_every_pair_their_skins_need():
     closing = np.maximum(-np.einsum("ijk,ijk->ij", v[:, None] - v[None], offset) / d, 0.0)
     limit = base + speed_dt * (closing + t[:, None] + t[None])
     margin = 1e-5 * limit  # float32 against float64 at the boundary
-    must, must_not = d < limit - margin, d > limit + margin
+    return d < limit - margin, d > limit + margin, near
 
-    # lists hold storage slots (in cell order after the build's spatial sort): particle_id names them
+
+def listed_pairs(solver):
+    """(n, n) counts: how often particle i's list holds particle j. Lists hold storage slots (in cell
+    order after a build's spatial sort): particle_id names them. Checks that extra slots are sorted."""
+    cfg, n = solver.config, solver.num_envs * solver.n_per_env
     lists = solver.neighbors.numpy().reshape(-1, n)
     own, extra = solver.neighbor_count.numpy(), solver.extra_count.numpy()
     particle = solver.particle_id.numpy()
@@ -582,11 +571,78 @@ def test_adaptive_lists_hold_every_pair_their_skins_need():
         extras = lists[cfg.max_neighbors:cfg.max_neighbors + extra[slot], slot]
         assert np.all(np.diff(extras) > 0)  # sorted: the same lists whatever order a GPU's atomics ran in
         np.add.at(listed[particle[slot]], particle[np.concatenate([lists[:own[slot], slot], extras])], 1)
+    return listed
+
+
+def test_adaptive_lists_hold_every_pair_their_skins_need():
+    """Adaptive lists against a brute-force pair search: particle i lists j exactly when the rule
+    says (adaptive_list_rule), once, and then j lists i. Resting, slow, fast and tool-side particles
+    mix, so the faster partner often has to enter pairs into the slower one's list."""
+    rng = np.random.default_rng(11)
+    n = 1500
+    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
+    solver = solver_with(n, flat_terrain(z=-5.0), tools=[geometry], neighbor_rebuild="adaptive")
+    positions = gas(n, solver.config.radius, rng)
+    velocities = np.zeros((n, 3))
+    moving = rng.random(n) < 0.5
+    velocities[moving] = rng.normal(0.0, 0.4, (moving.sum(), 3)) * rng.random((moving.sum(), 1)) ** 2
+    tool_at = positions.mean(axis=0) + np.array([0.13, 0.0, 0.0])  # its reach covers part of the gas
+    tool_velocity = np.array([0.0, 0.6, 0.0])
+    solver.set_state(positions, velocities)
+    solver.set_gravity(0.0)
+    # the lists of a step are built from the state at its start: the state just set
+    solver.step(DT, [(tool_at, np.array([0.0, 0.0, 0.0, 1.0]), tool_velocity, np.zeros(3), tool_at)])
+    must, must_not, near = adaptive_list_rule(solver, positions, velocities, tool_at, tool_velocity, geometry)
+    assert 20 < near.sum() < n - 20
+    listed = listed_pairs(solver)
     assert listed.max() == 1  # no pair twice
     assert np.all(listed[must] == 1), "a pair within its skin is missing"
     assert not np.any(listed[must_not]), "a pair beyond its skin is listed"
     assert np.array_equal(listed, listed.T)
-    assert extra.sum() > 50  # the case of interest happened
+    assert solver.extra_count.numpy().sum() > 50  # the case of interest happened
+
+
+def test_resting_particles_keep_lists_that_hold_every_pair_they_need(pile_cache):
+    """keep_resting_lists: at the builds of a dig into a pile at rest, most particles keep the lists
+    they had, and yet every list holds every pair the rule asks for (a kept list may hold more:
+    pairs its skin needed when it was built), both ways, once; and no contact goes unlisted."""
+    terrain = flat_terrain()
+    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE), terrain, DT,
+                                            seed=1)
+    geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
+    solver = solver_with(N_PILE, terrain, tools=[geometry], neighbor_rebuild="adaptive")
+    assert solver.config.keep_resting_lists
+    solver.set_state(positions, velocities)
+    quat = np.array([0.0, 0.0, 0.0, 1.0])
+    tool_z = float(np.percentile(positions[:, 2], 60))
+    start = np.array([float(positions[:, 0].min()) - 0.03, 0.0, tool_z])
+    for _ in range(40):  # the pile goes to sleep around the parked cup
+        solver.step(DT, [(start, quat, np.zeros(3), np.zeros(3), start)])
+    velocity = np.array([0.6, 0.0, 0.0])
+    kept, unlisted, extra_entered = [], 0, 0
+    for k in range(40):
+        tool_at = start + velocity * DT * k
+        x, v = solver.positions()[0], solver.velocities()[0]  # what this step's build sees
+        solver.step(DT, [(tool_at, quat, velocity, np.zeros(3), tool_at)])
+        keep = solver.keep.numpy().astype(bool)
+        kept.append(keep.mean())
+        must, _, near = adaptive_list_rule(solver, x, v, tool_at, velocity, geometry)
+        listed = listed_pairs(solver)
+        assert listed.max() == 1  # no pair twice
+        missing = must & (listed == 0)
+        assert not missing.any(), f"step {k}: {missing.sum()} pairs within their skins missing"
+        assert np.array_equal(listed[must], listed.T[must])
+        keeper = np.zeros(N_PILE, dtype=bool)
+        keeper[solver.particle_id.numpy()] = keep  # by particle index, from storage slots
+        assert not np.any(keeper & near)  # near the tool, lists are built anew
+        extra_entered += int(solver.extra_count.numpy()[keep].sum())
+        unlisted += solver.unlisted_contacts()
+    kept = np.array(kept)
+    # every sort_every-th build sorts storage and builds every list anew
+    assert np.sum(kept == 0.0) == len(kept) // solver.config.sort_every, kept
+    assert np.median(kept) > 0.5, kept
+    assert extra_entered > 0  # moving particles entered themselves into kept lists
+    assert unlisted == 0
 
 
 def gas_swept_by_a_cup(tool_speed, steps=60, **config):

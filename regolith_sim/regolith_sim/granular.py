@@ -147,6 +147,15 @@ class GranularConfig:
     # 16 envs x 100k on an H200: device steps 3-6% faster (piles spawn in lattice order, which
     # already gave most of the locality); on a 2-core CPU, 20k particles: the same within noise.
     spatial_sort: bool = True
+    # Adaptive lists: a resting particle keeps its list at a build instead of querying the cell grid
+    # again (asleep, away from the tool, within keep_drift * radius of where its list was built);
+    # the particles that do query enter themselves into a kept list that lacks them. A settled pile
+    # is asleep but where a tool digs, so most of a build's queries go. Storage is then sorted only
+    # at every sort_every-th build (a sort renumbers the particles and every list is built anew);
+    # between sorts the particles that move (a few near the tool) drift out of cell order.
+    keep_resting_lists: bool = True
+    keep_drift: float = 0.02
+    sort_every: int = 8
     # Skip quiet particles (asleep, and so is every listed neighbour) in each substep's contact
     # pass and shape projections (see the module's docstring): 94% of a settled 20k pile after
     # 0.2 s at rest (CPU), as many asleep as without skipping (98%), positions within 1e-5 m.
@@ -192,10 +201,19 @@ def _approach_speeds(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), n_p
                      tool_active: wp.array(dtype=wp.int32), tool_sphere: wp.array(dtype=wp.vec4),
                      tool_speed: wp.array(dtype=float), near_tool: float, base: float, speed_dt: float,
                      tool_part: wp.array(dtype=float), approach: wp.array(dtype=float),
-                     query_radius: wp.array(dtype=float)):
+                     query_radius: wp.array(dtype=float), keep_allowed: int,
+                     slow_substeps: wp.array(dtype=wp.int32), sleep_substeps: int,
+                     x_listed: wp.array(dtype=wp.vec3), keep_drift: float, neighbors: wp.array(dtype=wp.int32),
+                     neighbor_count: wp.array(dtype=wp.int32), extra_count: wp.array(dtype=wp.int32),
+                     max_neighbors: int, extra_slots: int, keep: wp.array(dtype=wp.int32)):
     """Adaptive lists: how fast particle i may close on others this step (its speed, plus the tool's
     surface speed if it is within near_tool of the tool's bounding sphere), and the radius its hash
-    grid query needs to find every pair whose partner is no faster by that measure."""
+    grid query needs to find every pair whose partner is no faster by that measure.
+
+    With keep_allowed, a resting particle keeps its list instead of querying (keep[i] = 1; see
+    GranularConfig.keep_resting_lists): asleep (so v = 0), away from the tool, within keep_drift of
+    where its list was built, its list and extra slots fitting its own slots; the extra slots that
+    partners filled are merged into its own part, which the build then leaves alone."""
     i = wp.tid()
     e = i // n_per_env
     t = float(0.0)
@@ -208,6 +226,20 @@ def _approach_speeds(x: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), n_p
     tool_part[i] = t
     approach[i] = a
     query_radius[i] = base + 2.0 * speed_dt * a
+    keep[i] = 0
+    if keep_allowed == 0 or slow_substeps[i] < sleep_substeps or t != 0.0:
+        return
+    if wp.length_sq(x[i] - x_listed[i]) > keep_drift * keep_drift:
+        return
+    own = neighbor_count[i]
+    extra = extra_count[i]
+    if extra > extra_slots or own + extra > max_neighbors:  # overflowed, or no room to merge: query
+        return
+    n = neighbor_count.shape[0]
+    for k in range(extra):
+        neighbors[(own + k) * n + i] = neighbors[(max_neighbors + k) * n + i]
+    neighbor_count[i] = own + extra
+    keep[i] = 1
 
 
 @wp.kernel
@@ -309,7 +341,8 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
                      tool_part: wp.array(dtype=float), approach: wp.array(dtype=float),
                      query_radius: wp.array(dtype=float), max_neighbors: int, extra_slots: int,
                      neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
-                     extra_count: wp.array(dtype=wp.int32), lost: wp.array(dtype=wp.int32)):
+                     extra_count: wp.array(dtype=wp.int32), lost: wp.array(dtype=wp.int32),
+                     keep: wp.array(dtype=wp.int32), x_listed: wp.array(dtype=wp.vec3)):
     """Neighbour lists, once per build (Small Steps: detect once, solve every substep).
 
     Fixed skin (speed_dt == 0): pairs closer than base. Adaptive: pairs closer than
@@ -320,9 +353,15 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
     warp, consecutive particles, read one slot as one coalesced transaction; extra slot k is slot
     max_neighbors + k. Threads run in cell order (thread t: the t-th particle of the sorted order),
     so neighbouring threads read the same cells. A list holds its pairs in the order of the cells
-    (z, y, x) and, within a cell, of the particles' indices."""
+    (z, y, x) and, within a cell, of the particles' indices.
+
+    A particle that keeps its list (keep, from _approach_speeds) runs no query. Its pairs with
+    particles that query are found by them, since it is the slower of each (approach 0); where its
+    kept list lacks such a partner, the partner enters itself into its extra slots."""
     tid = wp.tid()
     i = sorted_ids[tid]
+    if keep[i] != 0:
+        return
     n = neighbor_count.shape[0]
     env = i // n_per_env
     xi = x[i]
@@ -332,6 +371,7 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
         qi = query_radius[i]
     qi2 = qi * qi
     count = int(0)
+    x_listed[i] = xi
     x0 = _cell_coord(xi[0] - qi, inv_width)
     y0 = _cell_coord(xi[1] - qi, inv_width)
     z0 = _cell_coord(xi[2] - qi, inv_width)
@@ -362,14 +402,24 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
                         limit = base + speed_dt * (closing + (tool_part[i] + tool_part[j]))
                         if d2 >= limit * limit:
                             continue
-                        if approach[j] < approach[i]:
+                        enter = int(0)  # i enters the pair into j's list
+                        if keep[j] != 0:
+                            # j's kept list is read-only during the build (its extra slots were
+                            # merged into it): i is listed already or enters it
+                            enter = int(1)
+                            for k in range(neighbor_count[j]):
+                                if neighbors[k * n + j] == i:
+                                    enter = 0
+                        elif approach[j] < approach[i]:
                             qj = query_radius[j]
-                            if d2 >= qj * qj:  # j's own query cannot see i: i enters the pair into j's list
-                                k = wp.atomic_add(extra_count, j, 1)
-                                if k < extra_slots:
-                                    neighbors[(max_neighbors + k) * n + j] = i
-                                else:
-                                    wp.atomic_add(lost, 0, 1)
+                            if d2 >= qj * qj:  # j's own query cannot see i
+                                enter = int(1)
+                        if enter != 0:
+                            k = wp.atomic_add(extra_count, j, 1)
+                            if k < extra_slots:
+                                neighbors[(max_neighbors + k) * n + j] = i
+                            else:
+                                wp.atomic_add(lost, 0, 1)
                     if count < max_neighbors:
                         neighbors[count * n + i] = j
                         count += 1
@@ -883,7 +933,8 @@ class GranularSolver:
         # where each particle stood after each iteration of the last substep it was solved in,
         # relative to x_prev: a quiet particle's neighbours see it go the same way again
         self.sleep_path = wp.zeros(n * config.iterations, dtype=wp.vec3, device=dev)
-        self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)  # where each list was built
+        self.keep = wp.zeros(n, dtype=wp.int32, device=dev)  # kept its list at the last build
         # spatial sort: the particle (index as set_state() gave it) in each storage slot, and the
         # buffers a sort gathers into before copying back (recorded launches and captured graphs
         # hold the arrays they were made with: swapping buffers would break them)
@@ -894,7 +945,7 @@ class GranularSolver:
                           wp.zeros(n, dtype=wp.int32, device=dev), wp.zeros(n, dtype=wp.int32, device=dev),
                           wp.zeros(n * config.iterations, dtype=wp.vec3, device=dev))
         self._counts_valid = False  # contact counts of the previous iteration (Jacobi averaging)
-        # the captured physics steps (CUDA), by (dt, the steps its list build serves, 0: no build);
+        # the captured physics steps (CUDA), by (dt, its list build's plan (_build_plan), None: no build);
         # made anew when buffers are replaced
         self._graphs: dict = {}
         self._recorded = None  # the recorded launches of a step; rebuilt when buffers are replaced
@@ -903,6 +954,9 @@ class GranularSolver:
         self._lists_valid = False
         self._steps_on_lists = 0  # physics steps run on the current neighbour lists
         self._list_span = 1  # steps the current lists' skins were sized for
+        self._unsorted_builds = 0  # builds since the last one that sorted storage
+        if int(config.sort_every) != config.sort_every or config.sort_every < 1:
+            raise ValueError(f"sort_every must be an integer >= 1, got {config.sort_every!r}")
         self._listed_tool_speed = np.zeros(num_envs)  # the tools' speeds when they were built
         self.neighbor_builds = 0
         self.grid = _CellGrid(num_envs, self.n_per_env, config.hash_grid_dim or (128 if self.device.is_cuda else 64),
@@ -1120,18 +1174,18 @@ class GranularSolver:
         launches (benchmarks time the device's own rate with it)."""
         if not self._counts_valid:
             self._count_contacts(dt)
-        span = self._build_span(dt)
+        build = self._build_plan(self._build_span(dt))
         if self._use_graph(dt):
-            graph = self._graphs.get((dt, span))
+            graph = self._graphs.get((dt, build))
             if graph is None:
                 with wp.ScopedCapture(device=self.device) as capture:
-                    self._device_step(dt, span)
-                graph = self._graphs[(dt, span)] = capture.graph
+                    self._device_step(dt, build)
+                graph = self._graphs[(dt, build)] = capture.graph
             wp.capture_launch(graph)
         else:
-            self._device_step(dt, span)
-        if span:
-            self._lists_built(span)
+            self._device_step(dt, build)
+        if build is not None:
+            self._lists_built(build)
         self._steps_on_lists += 1
 
     def unlisted_contacts(self) -> int:
@@ -1179,10 +1233,10 @@ class GranularSolver:
         """New state: count contacts before the first solve, so that it averages like the others
         (with no counts, every contact would apply in full and the pile would jolt)."""
         cfg = self.config
-        span = self._build_span(dt, force=True)
+        build = self._build_plan(self._build_span(dt, force=True))
         self._tool_poses(dt)  # the lists' skins need the tools' reach
-        self._build_lists(dt, span)
-        self._lists_built(span)
+        self._build_lists(dt, build)
+        self._lists_built(build)
         # into the buffer the first solve reads (the counts do not depend on what they overwrite;
         # the corrections, which do, are discarded); every particle counts, none is quiet yet
         self.quiet.zero_()
@@ -1190,14 +1244,14 @@ class GranularSolver:
         wp.launch(_particle_contacts, self.num_envs * self.n_per_env, args, device=self.device)
         self._counts_valid = True
 
-    def _device_step(self, dt: float, span: int) -> None:
+    def _device_step(self, dt: float, build: tuple | None) -> None:
         """Everything one physics step does on the device (no host reads: capturable). The ~60
         kernel launches of a step are recorded once with their packed arguments and replayed: packing
         arguments costs about 0.1 ms per launch in Python, more than the kernels of a small pile."""
         self._tool_wrench.zero_()
         self._tool_poses(dt)
-        if span:
-            self._build_lists(dt, span)
+        if build is not None:
+            self._build_lists(dt, build)
         if self._recorded is None or self._recorded_dt != dt:
             self._recorded = self._record_step(dt)
             self._recorded_dt = dt
@@ -1282,45 +1336,65 @@ class GranularSolver:
         moved, fastest = self._displacement.numpy()
         return moved + 2.0 * fastest * dt >= 0.5 * cfg.neighbor_margin * cfg.radius
 
-    def _build_lists(self, dt: float, span: int) -> None:
+    def _build_plan(self, span: int) -> tuple | None:
+        """None if the step builds no lists, else (span, sort, keep): the steps the lists serve,
+        whether the build sorts storage, whether resting particles keep their lists (not at a
+        sorting build, which renumbers them, nor at the first build of new state or tools)."""
+        if not span:
+            return None
+        cfg = self.config
+        keeping = self.adaptive_lists and cfg.keep_resting_lists
+        sort = cfg.spatial_sort and (not keeping or not self._lists_valid
+                                     or self._unsorted_builds + 1 >= cfg.sort_every)
+        return span, sort, keeping and self._lists_valid and not sort
+
+    def _build_lists(self, dt: float, build: tuple) -> None:
         """The device work of a list build (capturable); _lists_built() does the host's bookkeeping."""
         cfg = self.config
+        span, sort, keep = build
         interaction_dist = self._interaction_dist
         if self.adaptive_lists:
             self._build_neighbor_lists(interaction_dist + cfg.adaptive_skin_floor * cfg.radius,
-                                       cfg.adaptive_speed_factor * span * dt)
+                                       cfg.adaptive_speed_factor * span * dt, sort, keep)
         else:
-            self._build_neighbor_lists(interaction_dist + cfg.neighbor_margin * cfg.radius, 0.0)
-            wp.copy(self.x_listed, self.x)
+            self._build_neighbor_lists(interaction_dist + cfg.neighbor_margin * cfg.radius, 0.0, sort, False)
 
-    def _lists_built(self, span: int) -> None:
+    def _lists_built(self, build: tuple) -> None:
         # host bookkeeping of every build, captured or not (a replayed graph runs no Python)
-        if self.config.spatial_sort:
+        span, sort, _ = build
+        if sort:
             self._stored_in_order = False
+            self._unsorted_builds = 0
+        else:
+            self._unsorted_builds += 1
         self._listed_tool_speed = self._tool_input_views["tool_speed"][:, 0].copy()
         self._lists_valid = True
         self._list_span = span
         self._steps_on_lists = 0
         self.neighbor_builds += 1
 
-    def _build_neighbor_lists(self, base: float, speed_dt: float) -> None:
+    def _build_neighbor_lists(self, base: float, speed_dt: float, sort: bool, keep: bool) -> None:
         """base: the list radius of a fixed skin, or of a resting pair; speed_dt > 0: adaptive lists
-        (per-pair skins growing with speed_dt x approach speed)."""
+        (per-pair skins growing with speed_dt x approach speed); sort: storage into cell order first;
+        keep: resting particles keep their lists (adaptive lists only)."""
         cfg = self.config
         n = self.num_envs * self.n_per_env
         self.grid.build(self.x, base * cfg.grid_cell_ratio)
-        if cfg.spatial_sort:
+        if sort:
             self._sort_particles()
         if speed_dt > 0.0:
             near_tool = 4.0 * base  # a few diameters beyond the tool's bounding sphere (plus its motion)
             wp.launch(_approach_speeds, n, [self.x, self.v, self.n_per_env, self.tool_active, self.tool_sphere,
                                             self.tool_speed, near_tool, base, speed_dt, self.tool_part,
-                                            self.approach, self.query_radius], device=self.device)
+                                            self.approach, self.query_radius, int(keep), self.slow_substeps,
+                                            cfg.sleep_substeps, self.x_listed, cfg.keep_drift * cfg.radius,
+                                            self.neighbors, self.neighbor_count, self.extra_count,
+                                            cfg.max_neighbors, self.extra_slots, self.keep], device=self.device)
             self.extra_count.zero_()
         wp.launch(_build_neighbors, n, [*self.grid.query_args(), self.x, self.v, base, speed_dt, self.tool_part,
                                         self.approach, self.query_radius, cfg.max_neighbors, self.extra_slots,
                                         self.neighbors, self.neighbor_count, self.extra_count,
-                                        self._lost_neighbors], device=self.device)
+                                        self._lost_neighbors, self.keep, self.x_listed], device=self.device)
         if speed_dt > 0.0:
             wp.launch(_sort_extra_slots, n, [self.neighbors, self.extra_count, cfg.max_neighbors, self.extra_slots],
                       device=self.device)
