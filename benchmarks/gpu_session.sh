@@ -7,7 +7,7 @@
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
 # Parts: (1) granular, 16 envs x 100k, settled and collapse scenes, one-step adaptive lists, quiet
-# particles skipped and not (skip_quiet on / off), resting lists kept and not (keep_resting_lists),
+# particles skipped with resting lists kept and not (keep_resting_lists), and neither (skip_quiet off),
 # at the solver's default 4 substeps x 4 iterations, then GPU time per kernel of the settled scene; (2) the granular tests on CUDA; (3) both scenes
 # on the staged old solver (.stage/old) at 4 x 2, for an A/B on one card (e4a473f's lists serve one
 # step each: it has no --neighbor-steps); (4) this solver at 4 x 2 (part 3's setting) and at 2 x 4 and
@@ -36,8 +36,11 @@ nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/
 B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --lists adaptive"
 
 part "granular, this solver"
+# the default (quiet skipped, resting lists kept), without kept lists, then without either (as before d0d7ebb)
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 \
-  --skip-quiet on off --keep-lists on off --out "$OUT/granular_new.json"; check "granular, this solver"
+  --skip-quiet on --keep-lists on off --out "$OUT/granular_new.json"; check "granular, this solver"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 \
+  --skip-quiet off --keep-lists off --out "$OUT/granular_new_all_solved.json"; check "granular, all solved"
 if [[ $DEVICE == cuda* ]]; then
   part "granular, GPU time per kernel, settled scene, quiet particles skipped, resting lists kept and not (a second round of part 1)"
   PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled --neighbor-steps 1 --skip-quiet on \
