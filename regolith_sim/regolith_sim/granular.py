@@ -447,8 +447,9 @@ def _gather_particles(order: wp.array(dtype=wp.int32), x: wp.array(dtype=wp.vec3
     counts_out[t] = counts[s]
     slow_out[t] = slow_substeps[s]
     id_out[t] = particle_id[s]
+    n = x.shape[0]
     for k in range(iterations):
-        path_out[t * iterations + k] = path[s * iterations + k]
+        path_out[k * n + t] = path[k * n + s]
     order[t] = t
 
 
@@ -696,7 +697,7 @@ def _shape_contacts(
         # and which particles touch it
         tool_impulse: wp.array(dtype=wp.vec3), tool_angular_impulse: wp.array(dtype=wp.vec3),
         touches_tool: wp.array(dtype=wp.int32), dx: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
-        quiet: wp.array(dtype=wp.int32), sleep_path: wp.array(dtype=wp.vec3), iteration: int, iterations: int):
+        quiet: wp.array(dtype=wp.int32), sleep_path: wp.array(dtype=wp.vec3), iteration: int):
     """First applies the particle-particle corrections of this iteration (delta), then projects
     each particle out of the shapes (one pass over the particles instead of two), and records where
     it stands (sleep_path). A quiet particle replays its recorded path instead; only the tool is
@@ -741,7 +742,7 @@ def _shape_contacts(
                 wp.atomic_add(tool_impulse, e, impulse)
                 wp.atomic_add(tool_angular_impulse, e, wp.cross(contact_point - tool_com[k], impulse))
     if quiet[i] != 0 and touched == 0:
-        x[i] = xp + sleep_path[i * iterations + iteration]
+        x[i] = xp + sleep_path[iteration * x.shape[0] + i]
         return
 
     # --- pedestal box
@@ -785,7 +786,9 @@ def _shape_contacts(
     xi = wp.vec3(wp.clamp(xi[0], x_lo, x_hi), wp.clamp(xi[1], y_lo, y_hi), xi[2])
     x[i] = xi
     x_prev[i] = xp
-    sleep_path[i * iterations + iteration] = xi - xp
+    # iteration-major: one iteration's writes are contiguous across threads (coalesced), where
+    # particle-major ones were 12 bytes at a stride of iterations x 12
+    sleep_path[iteration * x.shape[0] + i] = xi - xp
     # what changes velocity: the pair corrections (added as computed: rounded into positions near
     # 0.5 m they would lose their pairwise balance) plus the shape's change minus its
     # pre-existing-penetration part
@@ -931,7 +934,8 @@ class GranularSolver:
         self.slow_substeps = wp.zeros(n, dtype=wp.int32, device=dev)   # toward sleep_substeps
         self.quiet = wp.zeros(n, dtype=wp.int32, device=dev)  # skipped this substep (skip_quiet)
         # where each particle stood after each iteration of the last substep it was solved in,
-        # relative to x_prev: a quiet particle's neighbours see it go the same way again
+        # relative to x_prev: a quiet particle's neighbours see it go the same way again (entry
+        # iteration * n + i)
         self.sleep_path = wp.zeros(n * config.iterations, dtype=wp.vec3, device=dev)
         self.x_listed = wp.zeros(n, dtype=wp.vec3, device=dev)  # where each list was built
         self.keep = wp.zeros(n, dtype=wp.int32, device=dev)  # kept its list at the last build
@@ -1296,7 +1300,7 @@ class GranularSolver:
                         cfg.substeps, self.tool_pos, self.tool_rot, self.tool_lin_vel, self.tool_ang_vel,
                         self.tool_com, self.sdf, *self.s_dims, self.s_origin, self.s_voxel, self.tool_impulse,
                         self.tool_angular_impulse, self.touches_tool, self.dx, self.delta, self.quiet,
-                        self.sleep_path, it, cfg.iterations])
+                        self.sleep_path, it])
             record(_update_velocities, [self.x, self.x_prev, self.v, self.dx, self.inv_mass, counts_prev,
                                         self.touches_tool, self.gravity, self.n_per_env, h, cfg.sleep_threshold,
                                         cfg.sleep_substeps, self.slow_substeps, cfg.max_speed, self.quiet])
