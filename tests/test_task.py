@@ -112,13 +112,23 @@ def test_observation_is_the_papers_proprioceptive_vector():
 
 def test_reward_terms_by_name_and_particle_terms_cached_between_intervals():
     env = small_env(particle_term_interval=0.5)
+    task = env.task
+    computed_at = []  # the episode step of each computation of the particle terms
+    compute = task._particle_terms
+
+    def counting(ep, positions, velocities):
+        computed_at.append(ep.steps)
+        return compute(ep, positions, velocities)
+
+    task._particle_terms = counting
     out = run_scripted(env, 60)
     for obs in out[1:]:
         for name in REWARD_TERMS:
             assert np.isfinite(obs[f"log/{name}"][0])
         total = sum(obs[f"log/{n}"][0] for n in REWARD_TERMS)
         assert obs["reward"][0] == pytest.approx(total, rel=1e-5, abs=1e-5)
-    # cached: computed at the first control step (t = 0.02 s), then every 0.5 s = 25 steps
+    # computed at the first control step (t = 0.02 s), then every 0.5 s = 25 steps, and cached
+    assert computed_at == [1, 26, 51], computed_at
     lifts = {step: o["log/reward/lift"][0] for step, o in enumerate(out) if step >= 1}
     changes = {step for step in range(2, len(out)) if lifts[step] != lifts[step - 1]}
     assert changes <= {26, 51}, changes
