@@ -180,6 +180,34 @@ def test_model_matches_mujoco(with_tool):
     assert config_module.LUNAR_GRAVITY == LUNAR_GRAVITY
 
 
+def test_tool_wrench_acts_through_the_jacobian_transpose():
+    """The regolith's wrench on the tool (at its center of mass, world frame) reaches the joints as
+    J^T w: ArmPhysics.tau_external against Pinocchio's Jacobian at another point of the tool with
+    the wrench carried there by hand, and the arm's acceleration from rest (no commanded torque,
+    gravity compensated) against M^-1 of it."""
+    tcp = np.array([0.03, -0.01, 0.12])  # not the center of mass: the torque must be carried over
+    model = PandaModel(tool_config(tcp_offset=tuple(tcp)))
+    arm = ArmPhysics(ArmConfig(collisions=False), tool=TOOL)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        q = rng.uniform(panda.Q_MIN + 0.2, panda.Q_MAX - 0.2)
+        arm.reset(q)
+        force, torque = rng.normal(0.0, 20.0, 3), rng.normal(0.0, 2.0, 3)
+        arm.set_tool_wrench(force, torque)
+        dyn = model.dynamics(q, np.zeros(7))
+        p_f, R_f = arm.flange_pose()
+        com = p_f + R_f @ TOOL.center_of_mass
+        torque_at_tcp = torque + np.cross(com - dyn.p, force)
+        expected = dyn.J.T @ np.concatenate([force, torque_at_tcp])
+        assert np.abs(expected).max() > 1.0
+        np.testing.assert_allclose(arm.tau_external, expected, rtol=1e-9, atol=1e-9)
+        arm.step(np.zeros(7))
+        np.testing.assert_allclose(arm.tau_external, expected, rtol=1e-9, atol=1e-9)  # the step's start
+        np.testing.assert_allclose(dyn.M @ arm.qdd, expected, rtol=1e-6, atol=1e-6)
+    arm.reset(panda.Q_DEFAULT)
+    np.testing.assert_array_equal(arm.tau_external, np.zeros(7))  # a reset clears the wrench
+
+
 def test_velocity_terms_match_mujoco_and_finite_differences():
     """C(q, qd) qd against MuJoCo's bias without gravity; Jdot qd against a central difference."""
     cfg = tool_config(add_gravity=True)

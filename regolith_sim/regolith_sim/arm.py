@@ -193,6 +193,19 @@ class ArmPhysics:
         """What the joint torque sensors read: the motors' total torque, gravity compensation included."""
         return self._tau_applied + self.data.qfrc_gravcomp[self._dof_adr]
 
+    @property
+    def tau_external(self) -> np.ndarray:
+        """The joint torques of the external wrench on the tool (set_tool_wrench: what the regolith
+        pushes back with), J^T w at the tool's center of mass, with the kinematics the last step
+        started from, the state in which that wrench acted. Not part of tau_measured: with rigid
+        joints and ideal motors a joint torque sensor reads the motor torque, and the load shows in
+        the motion. A real Franka estimates this from its sensors and model (tau_ext_hat_filtered)."""
+        qfrc = np.zeros(self.model.nv)
+        wrench = self.data.xfrc_applied[self._tool_body]
+        mujoco.mj_applyFT(self.model, self.data, wrench[:3].copy(), wrench[3:].copy(),
+                          self.data.xipos[self._tool_body].copy(), self._tool_body, qfrc)
+        return qfrc[self._dof_adr]
+
     def flange_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and rotation matrix (3, 3) of the flange frame."""
         return (self.data.xpos[self._flange_body].copy(),
