@@ -494,7 +494,8 @@ def test_simulator_waits_for_the_recorder_on_the_other_nodes_topics(ros_env, pro
     ctl = start_controller(processes, ros_env, "use_sim_time:=true")
     test = RosPeer("test_half_recorder")  # listens to every topic of the simulator's own
     test.listen_to_states()
-    for msg_type, topic in [(Clock, "/clock"), (WrenchStamped, "tool/wrench"), (RewardTerms, "reward_terms"),
+    for msg_type, topic in [(Clock, "/clock"), (WrenchStamped, "tool/wrench"),
+                            (JointState, "external_joint_torques"), (RewardTerms, "reward_terms"),
                             (ExcavationMetrics, "regolith/metrics"), (PointCloud2, "regolith/points")]:
         test.node.create_subscription(msg_type, topic, lambda m: None, QOS)
     recorder = None

@@ -88,6 +88,26 @@ def test_lockstep_answers_every_state_and_loses_no_message(recorded_run):
     assert np.all(diffs == 4_000_000)
 
 
+def test_external_joint_torques_come_with_every_joint_state(recorded_run):
+    """The hardware-like estimate of the regolith's load is recorded: one per joint state, same
+    stamp and joint names, zero exactly while the tool feels no wrench (this short run's tool does
+    not reach the pile: the values are test_osc's and test_task's)."""
+    bag, _ = recorded_run
+    data = read(bag, ["/joint_states", "/external_joint_torques", "/tool/wrench"])
+    states = {stamp(m): m for m in data["/joint_states"]}
+    external = {stamp(m): m for m in data["/external_joint_torques"]}
+    assert external.keys() == states.keys()
+    for t, m in external.items():
+        assert list(m.name) == list(states[t].name) and len(m.effort) == 7 and not m.position
+        assert np.all(np.isfinite(m.effort))
+    wrenches = {stamp(m): m.wrench for m in data["/tool/wrench"]}
+    assert len(wrenches.keys() & external.keys()) >= 250
+    for t in wrenches.keys() & external.keys():
+        w = wrenches[t]
+        loaded = any(v != 0.0 for v in (w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z))
+        assert loaded == any(v != 0.0 for v in external[t].effort), t
+
+
 def test_bag_is_readable_by_an_independent_reader(recorded_run):
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore

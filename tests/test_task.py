@@ -136,6 +136,33 @@ def test_reward_terms_by_name_and_particle_terms_cached_between_intervals():
     assert min(o["log/penalty/torque"][0] for o in out[1:]) >= -4.0
 
 
+def test_the_regolith_pushes_back_on_the_arm():
+    """The solver's wrench on the tool reaches MuJoCo (ExcavationSim.step_arms) with the sign of a
+    resisting load: through a scripted dig the regolith's joint torques do negative work on the arm
+    (power tau_external . qd, which equals F . v + tau . omega at the tool), and they are non-zero
+    exactly while the tool feels a wrench."""
+    env = small_env()
+    agent = ScriptedAgent()
+    env.reset()
+    arm = env.task.sim.arms[0]
+    powers, contact = [], None
+    for step in range(400):
+        env.step(agent.act(env.agent_observation(0))[None])
+        loaded = bool(np.any(env.task.sim.last_tool_wrench[0] != 0.0))
+        assert loaded == bool(np.any(arm.tau_external != 0.0)), step
+        if contact is None and loaded:
+            contact = step
+        if contact is not None:
+            powers.append(float(arm.tau_external @ arm.qd))
+            if step >= contact + 100:
+                break
+    assert contact is not None, "the scripted tool never touched the pile"
+    powers = np.array(powers)
+    assert np.count_nonzero(powers) > 20
+    assert powers.sum() < 0.0
+    assert powers[powers > 0].sum() <= 0.05 * np.abs(powers).sum()
+
+
 def test_excavated_volume_counts_resting_particles_in_the_band():
     env = small_env()
     env.reset()

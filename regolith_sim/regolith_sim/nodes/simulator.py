@@ -1,7 +1,8 @@
 """Simulator node: the excavation simulation behind the interfaces the real arm speaks.
 
 Hardware-like topics: /clock, joint_states (one per 250 Hz physics step, effort = measured joint
-torque), consumes joint_effort_command. Simulation-only: regolith/points (PointCloud2),
+torque), external_joint_torques (with each joint state: effort = the joint torques of the regolith's
+wrench on the tool, which a real Franka estimates), consumes joint_effort_command. Simulation-only: regolith/points (PointCloud2),
 tool/wrench, reward_terms (each 50 Hz control step), regolith/metrics, and the latched geometry
 terrain (Heightfield) and tool/geometry (ToolGeometry, also what the controller and renderer use).
 Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md.
@@ -102,6 +103,7 @@ class SimulatorNode(Node):
 
         self.clock_pub = self.create_publisher(Clock, "/clock", STATE_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self.external_pub = self.create_publisher(JointState, "external_joint_torques", STATE_QOS)
         self.cloud_pub = self.create_publisher(PointCloud2, "regolith/points", CLOUD_QOS)
         self.wrench_pub = self.create_publisher(WrenchStamped, "tool/wrench", STATE_QOS)
         self.reward_pub = self.create_publisher(RewardTerms, "reward_terms", STATE_QOS)
@@ -236,6 +238,11 @@ class SimulatorNode(Node):
         msg.velocity = arm.qd.tolist()
         msg.effort = arm.tau_measured.tolist()
         self.state_pub.publish(msg)
+        external = JointState()
+        external.header.stamp = stamp
+        external.name = self.joint_names
+        external.effort = arm.tau_external.tolist()
+        self.external_pub.publish(external)
         return t_ns
 
     def publish_cloud(self, stamp) -> None:
@@ -299,7 +306,8 @@ class SimulatorNode(Node):
                      and (not self.wait_for_policy or self.command_sub.get_publisher_count() > 0))
             if ready and self.wait_for_recorder:
                 ready = all(pub.get_subscription_count() > 0 for pub in
-                            (self.clock_pub, self.wrench_pub, self.reward_pub, self.metrics_pub, self.cloud_pub))
+                            (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub, self.metrics_pub,
+                             self.cloud_pub))
                 # The recorder subscribes to a topic only once it has discovered its writer, which can
                 # lag the simulator's own discovery of that writer by seconds (a CI bag lost its first
                 # 0.75 s of effort commands); without /clock it drops everything (no sim time yet).
