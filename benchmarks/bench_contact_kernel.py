@@ -70,7 +70,7 @@ def _pair_correction(xi: wp.vec3, dxi: wp.vec3, wi: float, ci: int, xj: wp.vec3,
 def _packed(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=wp.int32),
             extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
             pos_w: wp.array(dtype=wp.vec4), prev_c: wp.array(dtype=wp.vec4), friction: wp.array(dtype=float),
-            cohesion: wp.array(dtype=float), gravity: wp.array(dtype=wp.vec3), h: float, n_per_env: int,
+            cohesion: wp.array(dtype=float), gravity: wp.array(dtype=wp.vec3), h2: float, n_per_env: int,
             radius: float, cohesion_gap: float, kinetic_ratio: float, relaxation: float, groups: int,
             delta: wp.array(dtype=wp.vec3), counts: wp.array(dtype=wp.int32)):
     t = wp.tid()
@@ -85,7 +85,7 @@ def _packed(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=
     ci = int(b[3])
     dxi = xi - wp.vec3(b[0], b[1], b[2])
     mu_s = friction[e]
-    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h * h
+    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h2
     contact_dist = 2.0 * radius
     correction = wp.vec3()
     touching = int(0)
@@ -120,7 +120,7 @@ def _split(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=w
            extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
            x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=float),
            counts_prev: wp.array(dtype=wp.int32), friction: wp.array(dtype=float),
-           cohesion: wp.array(dtype=float), gravity: wp.array(dtype=wp.vec3), h: float, n_per_env: int,
+           cohesion: wp.array(dtype=float), gravity: wp.array(dtype=wp.vec3), h2: float, n_per_env: int,
            radius: float, cohesion_gap: float, kinetic_ratio: float, relaxation: float, groups: int,
            delta: wp.array(dtype=wp.vec3), counts: wp.array(dtype=wp.int32)):
     t = wp.tid()
@@ -133,7 +133,7 @@ def _split(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dtype=w
     ci = counts_prev[i]
     dxi = xi - x_prev[i]
     mu_s = friction[e]
-    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h * h
+    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h2
     contact_dist = 2.0 * radius
     correction = wp.vec3()
     touching = int(0)
@@ -168,7 +168,7 @@ def _two_phase(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dty
                extra_count: wp.array(dtype=wp.int32), max_neighbors: int, extra_slots: int,
                x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3), inv_mass: wp.array(dtype=float),
                counts_prev: wp.array(dtype=wp.int32), friction: wp.array(dtype=float),
-               cohesion: wp.array(dtype=float), gravity: wp.array(dtype=wp.vec3), h: float, n_per_env: int,
+               cohesion: wp.array(dtype=float), gravity: wp.array(dtype=wp.vec3), h2: float, n_per_env: int,
                radius: float, cohesion_gap: float, kinetic_ratio: float, relaxation: float,
                delta: wp.array(dtype=wp.vec3), counts: wp.array(dtype=wp.int32)):
     """The solver's pass in two loops: first the reach test over the list, collecting the neighbours in reach
@@ -183,7 +183,7 @@ def _two_phase(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dty
     ci = counts_prev[i]
     mu_s = friction[e]
     mu_k = kinetic_ratio * mu_s
-    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h * h
+    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h2
     dxi = xi - x_prev[i]
     contact_dist = 2.0 * radius
     reach = contact_dist + cohesion_gap
@@ -268,7 +268,7 @@ def main() -> None:
     reference = wp.zeros(n, dtype=wp.vec3, device=dev)
     args_solver[-2] = reference  # the solver's own delta is left alone
     lists = [solver.neighbors, solver.neighbor_count, solver.extra_count, cfg.max_neighbors, solver.extra_slots]
-    physics = [solver.friction, solver.cohesion, solver.gravity, h, solver.n_per_env, cfg.radius,
+    physics = [solver.friction, solver.cohesion, solver.gravity, h * h / cfg.iterations, solver.n_per_env, cfg.radius,
                cfg.cohesion_range * cfg.radius, cfg.kinetic_friction_ratio, cfg.relaxation]
     pos_w = wp.zeros(n, dtype=wp.vec4, device=dev)
     prev_c = wp.zeros(n, dtype=wp.vec4, device=dev)

@@ -106,6 +106,33 @@ def test_particle_resting_on_a_fixed_particle(mu, tilt_deg, sticks, relaxation):
     assert (moved < 1e-5) == sticks
 
 
+@pytest.mark.parametrize("bond, iterations", [(0.0, 4), (0.5, 4), (0.5, 2), (1.5, 4), (1.5, 2)])
+def test_cohesion_pulls_with_its_bond_number_times_the_weight(bond, iterations):
+    """Cohesion (a Bond number): a particle hanging 0.1 r below a fixed one feels its weight and,
+    within the cohesion range (widened here to 10 r, so the fall stays in it), the pair's pull of
+    bond x that weight, whatever the iteration count. It falls at (1 - bond) g, the analytic distance
+    after 0.2 s within 3%, or, with bond > 1, hangs on."""
+    solver = solver_with(2, flat_terrain(z=-1.0), cohesion_range=10.0, iterations=iterations)
+    solver.set_material(1500.0, 0.9, bond)
+    r = solver.config.radius
+    fixed = np.array([0.5, 0.0, 0.0])
+    below = fixed - np.array([0.0, 0.0, 2.1 * r])
+    solver.set_state(np.array([fixed, below]))
+    inv_mass = solver.inv_mass.numpy()
+    inv_mass[0] = 0.0
+    solver.inv_mass.assign(inv_mass)
+    steps = 50
+    for _ in range(steps):
+        solver.step(DT)
+    fallen = below[2] - solver.positions()[0, 1, 2]
+    if bond > 1.0:
+        assert abs(fallen) < 0.1 * r  # held (against the fixed one: 0.1 r up at most)
+    else:
+        expected = 0.5 * (1.0 - bond) * G_MOON * (steps * DT) ** 2
+        assert expected < 9.9 * r  # still within the range
+        assert fallen == pytest.approx(expected, rel=0.03)
+
+
 def test_a_slowly_starting_slide_is_not_put_to_sleep():
     """At 3 substeps x 2 iterations the particle above, on a 25 deg contact with mu 0.3, gains less
     than the sleep speed in its first substep: put back at once (sleep_substeps 1) it never slides,

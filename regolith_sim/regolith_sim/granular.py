@@ -43,7 +43,8 @@ in for rolling resistance; the pile's angle of repose grows with mu (checked in 
 
 Cohesion is dimensionless, a Bond number: a pair whose gap |xi - xj| - 2r lies in (0, cohesion_range)
 attracts with a force of cohesion x (one particle's weight), applied at position level as a pull of
-cohesion * |g| h^2 per substep (never more than the gap), split by inverse mass. This is a weak,
+cohesion * |g| h^2 per substep (a share at each iteration, never more than the gap), split by inverse
+mass. This is a weak,
 short-range attraction like the van der Waals forces of fine regolith; it does not depend on the
 substep length.
 
@@ -86,13 +87,17 @@ class GranularConfig:
     cohesion_range: float = 0.2  # as a fraction of the radius
     # Sleep below sleep_threshold x |g| h, the speed gravity adds in one substep (0 disables sleeping).
     # Below 1 a particle that gravity alone accelerates never sleeps; resting particles whose contacts
-    # the Jacobi solve leaves slightly unresolved (jitter of order |g| h) do. Sleeping withholds a
-    # little weight from what lies below (0.4: about 1.5% in a held scoop; 0.5: 4%), so it stays low.
+    # the Jacobi solve leaves slightly unresolved (jitter of order |g| h) do.
     sleep_threshold: float = 0.4
     # Substeps in a row a particle must be that slow before it sleeps: a slide that starts slowly
     # gains less than the threshold in its first substeps and, put back each time, would never start
     # (at 3 substeps x 2 iterations a particle on a 25 deg incline with mu 0.3 did; 1 = at once).
-    sleep_substeps: int = 4
+    # And a particle put to sleep before its contacts have settled passes on, at every substep, the
+    # unsettled corrections of the substep it froze in: what lies below feels that instead of its
+    # weight. A held scoop of 400 particles (cohesion 0 to 0.4) felt 0.944-1.067 x its contents'
+    # weight after 4 slow substeps, 0.974-1.009 x after 16 (0.2 x |g| h and 8: 0.983-1.003, but a
+    # settled pile's dig 16% slower on the CPU, against 2% for 16).
+    sleep_substeps: int = 16
     max_speed: float = 4.0  # m/s, and never more than 0.9 r per substep
     shape_restitution: float = 0.0  # position-based contacts: perfectly inelastic
     # Cells per axis of each environment's (periodic) cell grid; 0: 128 on CUDA, 64 on CPU, halved
@@ -546,8 +551,8 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
                        x: wp.array(dtype=wp.vec3), x_prev: wp.array(dtype=wp.vec3),
                        inv_mass: wp.array(dtype=float), counts_prev: wp.array(dtype=wp.int32),
                        friction: wp.array(dtype=float), cohesion: wp.array(dtype=float),
-                       gravity: wp.array(dtype=wp.vec3), h: float, n_per_env: int, radius: float,
-                       cohesion_gap: float, kinetic_ratio: float, relaxation: float,
+                       gravity: wp.array(dtype=wp.vec3), h2_per_iteration: float, n_per_env: int,
+                       radius: float, cohesion_gap: float, kinetic_ratio: float, relaxation: float,
                        shock: float, quiet: wp.array(dtype=wp.int32), delta: wp.array(dtype=wp.vec3),
                        counts: wp.array(dtype=wp.int32)):
     i = wp.tid()
@@ -562,7 +567,9 @@ def _particle_contacts(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.a
     ci = counts_prev[i]
     mu_s = friction[e]
     mu_k = kinetic_ratio * mu_s
-    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h * h
+    # the pull of cohesion x weight over a substep, spread over its iterations: applied in full at
+    # each one, a lone pair's pull grew with the iteration count (4 x 4 pulled 4 x the Bond number)
+    cohesion_pull = cohesion[e] * wp.length(gravity[e]) * h2_per_iteration
     dxi = xi - x_prev[i]
     contact_dist = 2.0 * radius
     reach = contact_dist + cohesion_gap
@@ -1229,7 +1236,8 @@ class GranularSolver:
         cfg = self.config
         return [self.neighbors, self.neighbor_count, self.extra_count, cfg.max_neighbors, self.extra_slots,
                 self.x, self.x_prev, self.inv_mass,
-                counts_prev, self.friction, self.cohesion, self.gravity, h, self.n_per_env, cfg.radius,
+                counts_prev, self.friction, self.cohesion, self.gravity, h * h / cfg.iterations,
+                self.n_per_env, cfg.radius,
                 cfg.cohesion_range * cfg.radius, cfg.kinetic_friction_ratio, cfg.relaxation,
                 cfg.shock_propagation, self.quiet, self.delta, counts]
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from regolith_sim.granular import GranularConfig, GranularSolver, Pedestal, TerrainGrid
 
-CACHE_VERSION = 3  # bump when the solver or the spawn changes what a settled pile looks like
+CACHE_VERSION = 4  # bump when the solver or the spawn changes what a settled pile looks like
 
 
 @dataclasses.dataclass(frozen=True)
