@@ -181,6 +181,33 @@ def test_excavated_volume_counts_resting_particles_in_the_band():
     assert m["excavated_volume"] == pytest.approx((lifted - 5) * 4 / 3 * np.pi * r ** 3 * 1000)
 
 
+def test_dust_and_jerk_metrics_of_a_hand_made_episode():
+    """The metrics' definitions (task.py's docstring) on states set by hand at each control step:
+    dust, the fraction of particles faster than 0.02 m/s at any sampled step so far; jerk, the mean
+    over control steps of the mean over joints of ((qd_t - 2 qd_t-1 + qd_t-2) / dt^2)^2."""
+    env = small_env()
+    env.reset()
+    task, arm, solver = env.task, env.task.sim.arms[0], env.task.sim.granular
+    n = solver.n_per_env
+    positions = solver.env_positions(0).copy()
+    q = arm.q
+    qds = [np.zeros(7), np.full(7, 0.01), np.array([0.03, 0.0, 0.0, 0.0, 0.0, 0.0, -0.02]), np.full(7, 0.05)]
+    fast = [[0, 1, 2], [2, 3], [], [10]]  # particles at 0.03 m/s (just over the threshold) per step
+    for qd, ids in zip(qds, fast):
+        velocities = np.zeros((n, 3), np.float32)
+        velocities[:, 0] = 0.019  # just under: not dust
+        velocities[ids, 0] = 0.03
+        solver.set_env_state(0, positions, velocities)
+        arm.reset(q, qd)
+        task.after_control_step(0, None)
+    m = task.metrics(0)
+    assert m["dust_cumulative"] == pytest.approx(5 / n)  # 0, 1, 2, 3 and 10
+    assert m["dust_fraction"] == pytest.approx(1 / n)
+    dt = 1.0 / task.config.control_rate_hz
+    jerks = [(qds[k] - 2 * qds[k - 1] + qds[k - 2]) / dt ** 2 for k in (2, 3)]
+    assert m["jerk_mean_squared"] == pytest.approx(np.mean([np.mean(j ** 2) for j in jerks]), rel=1e-9)
+
+
 def test_episode_truncates_and_resets_itself():
     env = small_env(episode_duration=0.2)
     env.reset()
