@@ -180,6 +180,22 @@ def test_model_matches_mujoco(with_tool):
     assert config_module.LUNAR_GRAVITY == LUNAR_GRAVITY
 
 
+def test_arm_is_seven_torque_joints_limited_to_the_datasheet():
+    """No fingers (7 degrees of freedom), one torque actuator a joint, commands clipped to the
+    datasheet's limits, and garbage refused before it reaches MuJoCo."""
+    arm = ArmPhysics(ArmConfig(), tool=TOOL)
+    assert arm.model.nv == 7 and arm.model.nu == 7
+    assert not any("finger" in arm.model.body(b).name for b in range(arm.model.nbody))
+    arm.step(np.array([1000.0, -1000.0, 50.0, 0.0, 100.0, -13.0, 5.0]))
+    expected = np.array([87.0, -87.0, 50.0, 0.0, 12.0, -12.0, 5.0])
+    np.testing.assert_array_equal(arm.tau_commanded, expected)
+    np.testing.assert_array_equal(arm.data.actuator_force[:7], expected)
+    for bad in (np.full(7, np.nan), np.zeros(6), np.array([0, 0, 0, np.inf, 0, 0, 0])):
+        with pytest.raises(ValueError):
+            arm.step(bad)
+    np.testing.assert_array_equal(arm.tau_commanded, expected)  # the last good command stands
+
+
 def test_tool_wrench_acts_through_the_jacobian_transpose():
     """The regolith's wrench on the tool (at its center of mass, world frame) reaches the joints as
     J^T w: ArmPhysics.tau_external against Pinocchio's Jacobian at another point of the tool with
