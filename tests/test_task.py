@@ -82,6 +82,19 @@ def test_domain_randomization_and_initial_pose_within_ranges():
         assert tcp[2] > env.task.episodes[0].z_ref + 0.1  # the tool starts above the pile
 
 
+def test_material_distributions_are_the_papers():
+    """Density N(1500, 200), friction N(0.9, 0.1), cohesion N(0.1, 0.01), clipped to physical ranges
+    far in their tails: 20000 draws have the paper's mean (within 4 standard errors) and spread (5%)."""
+    cfg = TaskConfig()
+    rng = np.random.default_rng(0)
+    for dist, (mean, std) in ((cfg.density, (1500.0, 200.0)), (cfg.friction, (0.9, 0.1)),
+                              (cfg.cohesion, (0.1, 0.01))):
+        draws = np.array([dist.sample(rng) for _ in range(20000)])
+        assert abs(draws.mean() - mean) < 4 * std / np.sqrt(len(draws))
+        assert draws.std() == pytest.approx(std, rel=0.05)
+        assert dist.low <= draws.min() and draws.max() <= dist.high
+
+
 def test_gravity_is_resampled_at_intervals():
     env = small_env(gravity_interval=(0.1, 0.2))
     env.reset()
