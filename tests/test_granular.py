@@ -208,12 +208,14 @@ def test_settled_pile_stays_at_rest(pile_cache):
     drift = np.linalg.norm(solver.positions()[0] - positions, axis=1)
     speed = np.linalg.norm(solver.velocities()[0], axis=1)
     assert np.median(drift) < 1e-4  # m
-    # a few surface grains may settle a little further (1000-particle piles of seeds 0-3, storage
-    # sorted or not: 0.1-2.2 mm at the 99th percentile), none by a grain's size
+    # a few surface grains may settle a little further: 1000-particle piles of seeds 0-3 (4214792,
+    # 16 slow substeps before sleeping), 0.06-0.55 r at the 99th percentile; the farthest grain
+    # 0.4-3.3 r, one rolling off the surface (seed 0)
     assert np.percentile(drift, 99) < 0.75 * granular.radius
     assert np.percentile(speed, 99) < 2e-3  # m/s
-    # no particle sank into the ground
-    assert np.all(positions[:, 2] - terrain_height(terrain, positions[:, 0], positions[:, 1]) > 0.5 * granular.radius)
+    # no particle sank into the ground, before or after
+    for p in (positions, solver.positions()[0]):
+        assert np.all(p[:, 2] - terrain_height(terrain, p[:, 0], p[:, 1]) > 0.5 * granular.radius)
 
 
 def test_settled_pile_is_cached_and_restored(pile_cache):
