@@ -44,9 +44,8 @@ in for rolling resistance; the pile's angle of repose grows with mu (checked in 
 Cohesion is dimensionless, a Bond number: a pair whose gap |xi - xj| - 2r lies in (0, cohesion_range)
 attracts with a force of cohesion x (one particle's weight), applied at position level as a pull of
 cohesion * |g| h^2 per substep (a share at each iteration, never more than the gap), split by inverse
-mass. This is a weak,
-short-range attraction like the van der Waals forces of fine regolith; it does not depend on the
-substep length.
+mass. This is a weak, short-range attraction like the van der Waals forces of fine regolith; it
+depends on neither the substep length nor the iteration count.
 
 All environments have the same particle count N; particle i belongs to environment i // N. Arrays
 are flat (E * N); per-environment parameters (material, gravity, terrain, tool) are indexed by e.

@@ -2,8 +2,8 @@
 
 Hardware-like topics: /clock, joint_states (one per 250 Hz physics step, effort = measured joint
 torque), external_joint_torques (with each joint state: effort = the joint torques of the regolith's
-wrench on the tool, which a real Franka estimates), consumes joint_effort_command. Simulation-only: regolith/points (PointCloud2),
-tool/wrench, reward_terms (each 50 Hz control step), regolith/metrics, and the latched geometry
+wrench on the tool, which a real Franka estimates), consumes joint_effort_command. Simulation-only:
+regolith/points (PointCloud2), tool/wrench, reward_terms (each 50 Hz control step), regolith/metrics, and the latched geometry
 terrain (Heightfield) and tool/geometry (ToolGeometry, also what the controller and renderer use).
 Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md.
 
