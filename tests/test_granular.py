@@ -470,6 +470,31 @@ def test_momentum_changes_by_the_weight_impulse(lists):
 
 
 @pytest.mark.parametrize("lists", LISTS)
+def test_momentum_in_a_held_cup_changes_by_the_weight_and_the_walls_impulses(lists):
+    """Closed in by walls that report their impulses: particles thrown about in a held cup (walls,
+    floor, friction) change their momentum by the weight's impulse minus what the cup felt, the
+    coupling's bookkeeping in every direction (sleeping off: it is not momentum-conserving)."""
+    geometry, (lo_i, hi_i) = cup_geometry()
+    n = 300
+    solver = solver_with(n, tools=[geometry], neighbor_rebuild=lists, sleep_threshold=0.0)
+    center = np.array([0.5, 0.0, 0.1])
+    rng = np.random.default_rng(9)
+    solver.set_state(fill_cup(lo_i, hi_i, n, solver.config.radius, center), rng.normal(0.0, 0.15, (n, 3)))
+    m = solver.particle_mass[0]
+    p0 = m * solver.velocities()[0].sum(axis=0)
+    steps = 125
+    cup_impulse = np.zeros(3)
+    for _ in range(steps):
+        force, _ = solver.step(DT, static_pose(center))
+        cup_impulse += force[0] * DT
+    p1 = m * solver.velocities()[0].sum(axis=0)
+    weight_impulse = np.array([0.0, 0.0, -n * m * G_MOON * steps * DT])
+    assert np.linalg.norm(cup_impulse) > 0.5 * np.linalg.norm(weight_impulse)  # the walls did work
+    assert np.abs(cup_impulse[:2]).max() > 0.01 * np.linalg.norm(p0 - weight_impulse)  # sideways too
+    np.testing.assert_allclose(p1 - p0, weight_impulse - cup_impulse, atol=1e-3 * np.linalg.norm(weight_impulse))
+
+
+@pytest.mark.parametrize("lists", LISTS)
 def test_same_inputs_same_trajectory_on_cpu(lists):
     def run():
         rng = np.random.default_rng(6)
