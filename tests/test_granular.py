@@ -14,7 +14,7 @@ import warp as wp
 from conftest import private_regolith_cache
 
 from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry, _mark_quiet
-from regolith_sim.pile import PileConfig, settled_pile, terrain_height
+from regolith_sim.pile import PileConfig, settled_pile, spawn_pyramid, terrain_height
 
 G_MOON = 1.625
 DT = 1.0 / 250.0
@@ -216,6 +216,29 @@ def test_settled_pile_stays_at_rest(pile_cache):
     # no particle sank into the ground, before or after
     for p in (positions, solver.positions()[0]):
         assert np.all(p[:, 2] - terrain_height(terrain, p[:, 0], p[:, 1]) > 0.5 * granular.radius)
+
+
+def test_pile_spawn_is_the_papers_pyramid():
+    """n particles on a lattice filling a square pyramid (no two closer than the lattice spacing
+    allows), above the terrain, with velocities U(-0.5, 0.5) in x and y and U(-0.5, 0) in z."""
+    config, n, r = PileConfig(), 4000, 0.004
+    terrain = flat_terrain()
+    positions, velocities = spawn_pyramid(config, n, r, terrain, np.random.default_rng(0))
+    assert positions.shape == velocities.shape == (n, 3)
+    gap = positions[:, 2] - terrain_height(terrain, positions[:, 0], positions[:, 1])
+    assert gap.min() >= r + config.drop_gap - 1e-9
+    nearest = min(np.sort(np.linalg.norm(positions[k:k + 500, None] - positions[None], axis=2), axis=1)[:, 1].min()
+                  for k in range(0, n, 500))
+    assert nearest > (config.lattice_spacing - 0.15) * r  # a lattice, jittered by 0.05 r sideways
+    # a pyramid: the layers narrow upwards
+    z = np.round((positions[:, 2] - positions[:, 2].min()) / (config.lattice_spacing * r)).astype(int)
+    widths = [np.ptp(positions[z == k, 0]) for k in range(0, z.max(), max(z.max() // 4, 1))]
+    assert all(a > b for a, b in zip(widths, widths[1:])), widths
+    for axis, (low, high) in enumerate([(-0.5, 0.5), (-0.5, 0.5), (-0.5, 0.0)]):
+        v = velocities[:, axis]
+        assert low <= v.min() and v.max() <= high
+        assert v.mean() == pytest.approx((low + high) / 2, abs=0.02)
+        assert v.std() == pytest.approx((high - low) / np.sqrt(12), rel=0.05)  # uniform
 
 
 def test_settled_pile_is_cached_and_restored(pile_cache):
