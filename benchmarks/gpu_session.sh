@@ -9,8 +9,8 @@
 # Parts: (1) granular, 16 envs x 100k, settled and collapse scenes, one-step adaptive lists, quiet
 # particles skipped with resting lists kept and not (keep_resting_lists), and neither (skip_quiet off),
 # at the solver's default 4 substeps x 4 iterations, then GPU time per kernel of the settled scene; (2) the granular tests on CUDA; (3) both scenes
-# on the staged old solver (.stage/old) at 4 x 2, for an A/B on one card (e4a473f's lists serve one
-# step each: it has no --neighbor-steps); (4) this solver at 4 x 2 (part 3's setting) and at 2 x 4 and
+# on the staged old solver (.stage/old), for an A/B on one card, at OLD_ARGS (default 4 x 2, what
+# e4a473f's benchmark takes: its lists serve one step each, it has no --neighbor-steps); (4) this solver at 4 x 2 (part 3's setting) and at 2 x 4 and
 # 2 x 2 (the cheaper settings of README's table), skip_quiet on and off; (5) with DREAMER=1, DreamerV3 training throughput
 # (paper_proprio, train ratio 256, compiled).
 # PARTS="new profile tests old settings dreamer" (any of them; default all) runs only those, for a
@@ -59,8 +59,8 @@ fi
 if [[ -d .stage/old ]] && want old; then
   part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null))"
   # its benchmark puts its own regolith_sim first on the path
-  PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B --substeps 4 --iterations 2 --scene collapse settled \
-    --out "$OUT/granular_old.json"; check "granular, old solver"
+  PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B ${OLD_ARGS:---substeps 4 --iterations 2} \
+    --scene collapse settled --out "$OUT/granular_old.json"; check "granular, old solver"
 fi
 if want settings; then
 part "granular, this solver, 4 x 2, 2 x 4 and 2 x 2"
