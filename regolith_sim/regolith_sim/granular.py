@@ -66,6 +66,7 @@ wp.config.quiet = True
 wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 FAR = 1.0e3  # SDF value returned outside a tool's grid: no contact
+_NEVER = 2 ** 31 - 1  # a substep count no counter reaches
 
 
 @dataclasses.dataclass(frozen=True)
@@ -703,11 +704,15 @@ def _shape_contacts(
         # and which particles touch it
         tool_impulse: wp.array(dtype=wp.vec3), tool_angular_impulse: wp.array(dtype=wp.vec3),
         touches_tool: wp.array(dtype=wp.int32), dx: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
-        quiet: wp.array(dtype=wp.int32), sleep_path: wp.array(dtype=wp.vec3), iteration: int):
+        quiet: wp.array(dtype=wp.int32), sleep_path: wp.array(dtype=wp.vec3), iteration: int,
+        slow_substeps: wp.array(dtype=wp.int32), record_from: int):
     """First applies the particle-particle corrections of this iteration (delta), then projects
     each particle out of the shapes (one pass over the particles instead of two), and records where
     it stands (sleep_path). A quiet particle replays its recorded path instead; only the tool is
-    tested against it, and one that the tool touches is solved."""
+    tested against it, and one that the tool touches is solved. Only a particle that may be quiet in
+    the next substep records its path (slow for record_from substeps at this one's start: one more
+    and it sleeps), and x_prev is written only where a contact moved it (most particles touch no
+    shape): fewer writes, though on an H100 the pass took only 1% less."""
     i = wp.tid()
     touches_tool[i] = 0
     if inv_mass[i] == 0.0:
@@ -721,6 +726,7 @@ def _shape_contacts(
     x_in = xi
     xp_in = xp
     touched = int(0)
+    prev_moved = int(0)
 
     # --- tool (moving): signed distance in the tool frame
     if tool_active[e] != 0:
@@ -740,6 +746,7 @@ def _shape_contacts(
                 old = normal * _old_penetration(penetration, normal, rel)
                 xi = xi + corr
                 xp = xp + old
+                prev_moved = 1
                 # the velocity change m (corr - old) / h is the impulse on the particle; the tool gets minus it
                 impulse = -(corr - old) / (inv_mass[i] * h)
                 contact_point = xi - normal * radius
@@ -772,6 +779,7 @@ def _shape_contacts(
         rel = xi - xp
         xp = xp + normal * _old_penetration(penetration, normal, rel)
         xi = xi + normal * penetration + _friction_correction(rel, normal, penetration, mu_s, mu_k)
+        prev_moved = 1
 
     # --- terrain heightfield (distance approximated by the vertical gap times the normal's z)
     th = _terrain_height(heights, e * t_nx * t_ny, t_nx, t_ny, t_origin[e], t_cell, xi[0], xi[1])
@@ -782,6 +790,7 @@ def _shape_contacts(
         rel = xi - xp
         xp = xp + normal * _old_penetration(penetration, normal, rel)
         xi = xi + normal * penetration + _friction_correction(rel, normal, penetration, mu_s, mu_k)
+        prev_moved = 1
 
     # --- the patch is walled: keep particles over their terrain
     lo = t_origin[e]
@@ -791,10 +800,12 @@ def _shape_contacts(
     y_hi = lo[1] + float(t_ny - 1) * t_cell - radius
     xi = wp.vec3(wp.clamp(xi[0], x_lo, x_hi), wp.clamp(xi[1], y_lo, y_hi), xi[2])
     x[i] = xi
-    x_prev[i] = xp
+    if prev_moved != 0:
+        x_prev[i] = xp
     # iteration-major: one iteration's writes are contiguous across threads (coalesced), where
     # particle-major ones were 12 bytes at a stride of iterations x 12
-    sleep_path[iteration * x.shape[0] + i] = xi - xp
+    if slow_substeps[i] >= record_from:
+        sleep_path[iteration * x.shape[0] + i] = xi - xp
     # what changes velocity: the pair corrections (added as computed: rounded into positions near
     # 0.5 m they would lose their pairwise balance) plus the shape's change minus its
     # pre-existing-penetration part
@@ -863,7 +874,12 @@ class _CellGrid:
     """The particles sorted by (environment, cell) on a periodic lattice of dim^3 cells per
     environment (see _cell_keys); rebuilt for a cell width by build() (capturable)."""
 
-    MAX_CELLS = 1 << 24  # all environments' cells together: 2 x 64 MB of ranges at most
+    # All environments' cells together: 2 x 128 MB of ranges at most, so 16 environments get 128^3
+    # cells each. With 64 (2^24 cells) the period, 64 cells of 8.8 mm (56 cm), was shorter than a
+    # settled 100k pile is wide (0.89 x 0.92 m): cells a period apart aliased, and a query's 27 cells
+    # held 77 particles against 39 (benchmarks/bench_granular.py, start_candidates_per_query). With
+    # 128: list builds 1.34 -> 1.09 ms, 4 x 4 steps 4.5% faster (16 x 100k, one H100).
+    MAX_CELLS = 1 << 25
 
     def __init__(self, num_envs: int, n_per_env: int, dim: int, device):
         while num_envs * dim ** 3 > self.MAX_CELLS and dim > 8:
@@ -1307,7 +1323,8 @@ class GranularSolver:
                         cfg.substeps, self.tool_pos, self.tool_rot, self.tool_lin_vel, self.tool_ang_vel,
                         self.tool_com, self.sdf, *self.s_dims, self.s_origin, self.s_voxel, self.tool_impulse,
                         self.tool_angular_impulse, self.touches_tool, self.dx, self.delta, self.quiet,
-                        self.sleep_path, it])
+                        self.sleep_path, it, self.slow_substeps,
+                        cfg.sleep_substeps - 1 if cfg.skip_quiet else _NEVER])
             record(_update_velocities, [self.x, self.x_prev, self.v, self.dx, self.inv_mass, counts_prev,
                                         self.touches_tool, self.gravity, self.n_per_env, h, cfg.sleep_threshold,
                                         cfg.sleep_substeps, self.slow_substeps, cfg.max_speed, self.quiet])
