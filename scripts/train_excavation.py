@@ -43,7 +43,8 @@ EVAL_SEED_OFFSET = 10_000  # evaluation episodes never repeat a training episode
 
 
 def env_config(args, num_envs: int, seed: int) -> EnvConfig:
-    granular = dataclasses.replace(GranularConfig(), particles_per_env=args.particles)
+    granular = dataclasses.replace(GranularConfig(), particles_per_env=args.particles, substeps=args.substeps,
+                                   iterations=args.iterations)
     return EnvConfig(mode=args.mode, seed=seed, tool=args.tool, terrain=args.terrain,
                      task=TaskConfig(episode_duration=args.episode_seconds),
                      sim=SimConfig(num_envs=num_envs, granular=granular, device=args.sim_device))
@@ -97,6 +98,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--minutes", type=float, default=0.0, help="wall-clock budget of the training (0: none)")
     ap.add_argument("--envs", type=int, default=16)
     ap.add_argument("--particles", type=int, default=GranularConfig.particles_per_env, help="per environment")
+    ap.add_argument("--substeps", type=int, default=GranularConfig.substeps,
+                    help="granular substeps per physics step (README's GPU table: what each setting "
+                    "costs and gives up)")
+    ap.add_argument("--iterations", type=int, default=GranularConfig.iterations, help="contact iterations per substep")
     ap.add_argument("--mode", default="adaptive", choices=["ik", "osc-part", "adaptive"])
     ap.add_argument("--episode-seconds", type=float, default=TaskConfig.episode_duration,
                     help="the paper's 15 s; shorter only for smoke runs")
@@ -142,6 +147,7 @@ def main(argv=None) -> dict:
                "commit": commit or None, "torch": torch.__version__,
                "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
                "preset": args.preset, "envs": args.envs, "particles_per_env": args.particles,
+               "substeps": args.substeps, "iterations": args.iterations,
                "mode": args.mode, "episode_seconds": args.episode_seconds, "train_ratio": cfg.run.train_ratio,
                "cuda_graph": cfg.run.cuda_graph and device.type == "cuda",
                "compile": cfg.run.compile and device.type == "cuda", "resumed_at_step": trainer.step,

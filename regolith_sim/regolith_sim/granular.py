@@ -66,7 +66,6 @@ wp.config.quiet = True
 wp.set_module_options({"enable_backward": False, "fast_math": True})
 
 FAR = 1.0e3  # SDF value returned outside a tool's grid: no contact
-_NEVER = 2 ** 31 - 1  # a substep count no counter reaches
 
 
 @dataclasses.dataclass(frozen=True)
@@ -372,8 +371,16 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
     xi = x[i]
     adaptive = speed_dt > 0.0
     qi = base
+    # i's values, read once: the loop writes arrays that the compiler cannot tell apart from these,
+    # so it would read them again for every pair
+    vi = wp.vec3()
+    tool_i = float(0.0)
+    approach_i = float(0.0)
     if adaptive:
         qi = query_radius[i]
+        vi = v[i]
+        tool_i = tool_part[i]
+        approach_i = approach[i]
     qi2 = qi * qi
     count = int(0)
     x_listed[i] = xi
@@ -400,11 +407,11 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
                         # how fast the pair closes: moving apart or side by side it does not (a
                         # distance shrinks at most by its radial component of the relative velocity,
                         # for constant velocities)
-                        rel = v[i] - v[j]
+                        rel = vi - v[j]
                         closing = wp.length(rel)
                         if d2 > 1.0e-18:
                             closing = wp.max(-wp.dot(rel, xi - xj) / wp.sqrt(d2), 0.0)
-                        limit = base + speed_dt * (closing + (tool_part[i] + tool_part[j]))
+                        limit = base + speed_dt * (closing + (tool_i + tool_part[j]))
                         if d2 >= limit * limit:
                             continue
                         enter = int(0)  # i enters the pair into j's list
@@ -415,7 +422,7 @@ def _build_neighbors(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(dt
                             for k in range(neighbor_count[j]):
                                 if neighbors[k * n + j] == i:
                                     enter = 0
-                        elif approach[j] < approach[i]:
+                        elif approach[j] < approach_i:
                             qj = query_radius[j]
                             if d2 >= qj * qj:  # j's own query cannot see i
                                 enter = int(1)
@@ -705,14 +712,15 @@ def _shape_contacts(
         tool_impulse: wp.array(dtype=wp.vec3), tool_angular_impulse: wp.array(dtype=wp.vec3),
         touches_tool: wp.array(dtype=wp.int32), dx: wp.array(dtype=wp.vec3), delta: wp.array(dtype=wp.vec3),
         quiet: wp.array(dtype=wp.int32), sleep_path: wp.array(dtype=wp.vec3), iteration: int,
-        slow_substeps: wp.array(dtype=wp.int32), record_from: int):
+        slow_substeps: wp.array(dtype=wp.int32), record_paths: int, record_from: int):
     """First applies the particle-particle corrections of this iteration (delta), then projects
     each particle out of the shapes (one pass over the particles instead of two), and records where
     it stands (sleep_path). A quiet particle replays its recorded path instead; only the tool is
     tested against it, and one that the tool touches is solved. Only a particle that may be quiet in
-    the next substep records its path (slow for record_from substeps at this one's start: one more
-    and it sleeps), and x_prev is written only where a contact moved it (most particles touch no
-    shape): fewer writes, though on an H100 the pass took only 1% less."""
+    the next substep records its path (record_paths: quiet particles are skipped at all; slow for
+    record_from substeps at this one's start: one more and it sleeps), and x_prev is written only
+    where a contact moved it (most particles touch no shape): fewer writes, though on an H100 the
+    pass took only 1% less."""
     i = wp.tid()
     touches_tool[i] = 0
     if inv_mass[i] == 0.0:
@@ -804,8 +812,9 @@ def _shape_contacts(
         x_prev[i] = xp
     # iteration-major: one iteration's writes are contiguous across threads (coalesced), where
     # particle-major ones were 12 bytes at a stride of iterations x 12
-    if slow_substeps[i] >= record_from:
-        sleep_path[iteration * x.shape[0] + i] = xi - xp
+    if record_paths != 0:
+        if slow_substeps[i] >= record_from:
+            sleep_path[iteration * x.shape[0] + i] = xi - xp
     # what changes velocity: the pair corrections (added as computed: rounded into positions near
     # 0.5 m they would lose their pairwise balance) plus the shape's change minus its
     # pre-existing-penetration part
@@ -1323,8 +1332,7 @@ class GranularSolver:
                         cfg.substeps, self.tool_pos, self.tool_rot, self.tool_lin_vel, self.tool_ang_vel,
                         self.tool_com, self.sdf, *self.s_dims, self.s_origin, self.s_voxel, self.tool_impulse,
                         self.tool_angular_impulse, self.touches_tool, self.dx, self.delta, self.quiet,
-                        self.sleep_path, it, self.slow_substeps,
-                        cfg.sleep_substeps - 1 if cfg.skip_quiet else _NEVER])
+                        self.sleep_path, it, self.slow_substeps, int(cfg.skip_quiet), cfg.sleep_substeps - 1])
             record(_update_velocities, [self.x, self.x_prev, self.v, self.dx, self.inv_mass, counts_prev,
                                         self.touches_tool, self.gravity, self.n_per_env, h, cfg.sleep_threshold,
                                         cfg.sleep_substeps, self.slow_substeps, cfg.max_speed, self.quiet])
