@@ -43,6 +43,7 @@ from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, T
 from regolith_sim.pile import PileConfig, settled_pile, spawn_pyramid  # noqa: E402
 
 DT = 1.0 / 250.0
+SKIP = {"on": True, "off": False, "auto": None}  # --skip-quiet: GranularConfig.skip_quiet
 
 
 def plate_tool(voxel=0.002) -> ToolGeometry:
@@ -164,7 +165,7 @@ def run(device: str, envs: int, particles: int, steps: int, substeps: int, itera
             "neighbor_margin": margin, "neighbor_steps": solver.config.neighbor_steps, "grid_cell_ratio": cell_ratio,
             "grid_dim": solver.grid.dim, "cell_width": width, "start_extent": (start.max(0) - start.min(0)).tolist(),
             "start_candidates_per_query": candidates,
-            "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "quiet_at_end": quiet_at_end,
+            "spatial_sort": spatial_sort, "skip_quiet": solver.skip_quiet, "quiet_at_end": quiet_at_end,
             "keep_resting_lists": keep_lists, "sort_every": solver.config.sort_every, "kept_at_end": kept_at_end,
             "cuda_graph": bool(graph and "cuda" in device), "steps": steps,
             "listed_per_particle": float(listed), "lost_neighbors": solver.lost_neighbors(),
@@ -200,7 +201,8 @@ def profile(device: str, envs: int, particles: int, steps: int, substeps: int, i
         print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  {k['launches_per_step']:5.1f}x  {k['name']}")
     return {"scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": lists, "neighbor_margin": margin, "neighbor_steps": list_steps,
-            "spatial_sort": spatial_sort, "skip_quiet": skip_quiet, "keep_resting_lists": keep_lists, "steps": steps,
+            "spatial_sort": spatial_sort, "skip_quiet": solver.skip_quiet, "keep_resting_lists": keep_lists,
+            "steps": steps,
             "gpu_ms_per_step": gpu_ms / steps,
             "kernels": kernels}
 
@@ -226,8 +228,8 @@ def main() -> None:
                         "0: the solver's choice)")
     parser.add_argument("--spatial-sort", nargs="*", default=["on" if GranularConfig.spatial_sort else "off"],
                         choices=["on", "off"], help="store particles in cell order (GranularConfig.spatial_sort)")
-    parser.add_argument("--skip-quiet", nargs="*", default=["on" if GranularConfig.skip_quiet else "off"],
-                        choices=["on", "off"], help="skip quiet particles (GranularConfig.skip_quiet)")
+    parser.add_argument("--skip-quiet", nargs="*", default=["auto"], choices=["on", "off", "auto"],
+                        help="skip quiet particles (GranularConfig.skip_quiet; auto: on the CPU only)")
     parser.add_argument("--keep-lists", nargs="*", default=["on" if GranularConfig.keep_resting_lists else "off"],
                         choices=["on", "off"], help="resting particles keep their adaptive lists "
                         "(GranularConfig.keep_resting_lists)")
@@ -254,12 +256,12 @@ def main() -> None:
         if k != args.neighbor_steps[0] and not adaptive:
             continue  # fixed lists rebuild by their own rule: one run is enough
         r = run(args.device, e, n, steps, args.substeps, it, not args.no_graph, margin, lists, scene, k, ratio,
-                sort == "on", skip == "on", keep == "on", dim)
+                sort == "on", SKIP[skip], keep == "on", dim)
         results.append(r)
         skin = (f"skin {margin:g} r" if r["lists"] != "adaptive" else f"adaptive skins, {k} steps a build") \
             + (f", cells {ratio:g} x list radius" if ratio != 1.0 else "") + ("" if sort == "on" else ", unsorted") \
             + (f", {r['grid_dim']}^3 cells" if len(args.grid_dim) > 1 or dim else "") \
-            + (f", quiet skipped ({r['quiet_at_end']:.0%} at the end)" if skip == "on" else ", all solved") \
+            + (f", quiet skipped ({r['quiet_at_end']:.0%} at the end)" if r["skip_quiet"] else ", all solved") \
             + (f", resting lists kept ({r['kept_at_end']:.0%} at the last build)" if keep == "on" and adaptive else "")
         print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
               f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
@@ -275,7 +277,7 @@ def main() -> None:
                   f"keep resting lists {keep}, GPU time per kernel:")
             profiles.append(profile(args.device, e, particles[-1], 20, args.substeps, args.iterations[0],
                                     args.neighbor_margin[0], args.lists[0], args.scene[0], args.neighbor_steps[0],
-                                    sort == "on", skip == "on", keep == "on", args.grid_dim[0]))
+                                    sort == "on", SKIP[skip], keep == "on", args.grid_dim[0]))
     name = wp.get_device(args.device).name
     out = args.out or ROOT / "benchmarks" / "results" / f"granular_{'cuda' if cuda else 'cpu'}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -6,17 +6,18 @@
 #   here:   scripts/stage_device.sh             (STAGE_OLD=<commit> also stages that commit's solver)
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
-# Parts: (1) granular, 16 envs x 100k, settled and collapse scenes, one-step adaptive lists, quiet
-# particles skipped with resting lists kept and not (keep_resting_lists), and neither (skip_quiet off),
-# at the solver's default 4 substeps x 4 iterations, then GPU time per kernel of the settled scene; (2) the granular tests on CUDA; (3) both scenes
-# on the staged old solver (.stage/old), for an A/B on one card, at OLD_ARGS (default 4 x 2, what
-# e4a473f's benchmark takes: its lists serve one step each, it has no --neighbor-steps); (4) this solver at 4 x 2 (part 3's setting) and at 2 x 4 and
-# 2 x 2 (the cheaper settings of README's table), skip_quiet on and off; (5) with DREAMER=1, DreamerV3 training throughput
-# (paper_proprio, train ratio 256, compiled).
-# PARTS="new profile tests old settings dreamer" (any of them; default all) runs only those, for a
-# session with little device time left.
-# Exits 1 if any part failed (each part's failure is also in the log).
-# For a dry run on a CPU: DEVICE=cpu ENVS=2 PARTICLES=2000 STEPS=10 SITE=<site-packages> OUT=/tmp/o
+# Parts (PARTS="new profile tests old settings dreamer", any of them; default all but dreamer):
+# (1) new: granular, 16 envs x 100k, one-step adaptive lists with resting lists kept, the default 4
+#     substeps x 4 iterations and 2 x 4 (the setting that meets the paper's real-time target, README),
+#     on the settled pile dug by the plate, the collapsing pyramid and the pile at rest, quiet
+#     particles skipped by the default rule (off on CUDA) and on; (2) profile: GPU time per kernel of
+#     the settled scene at both settings; (3) tests: the granular tests on CUDA at the defaults and
+#     with 2 x 4 as the default (a copy of regolith_sim with GranularConfig's substeps edited);
+#     (4) old: the staged old solver (.stage/old) at OLD_ARGS (default 4 x 2, what e4a473f's
+#     benchmark takes: its lists serve one step each, it has no --neighbor-steps), for an A/B on one
+#     card; (5) settings: 4 x 2 and 2 x 2 (the cheaper settings of README's table); (6) dreamer (or
+#     DREAMER=1): DreamerV3 training throughput (paper_proprio, train ratio 256, compiled).
+# ROUNDS=2 repeats part 1 (and part 4), interleaved, for a second round on the same card.
 set -uo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$ROOT"
@@ -38,36 +39,48 @@ check() { local rc=$?; [[ $rc == 0 ]] || { failed+=("$1 (exit $rc)"); echo "== F
 nvidia-smi --query-gpu=name,memory.total,clocks.max.sm --format=csv,noheader 2>/dev/null
 B="--device $DEVICE --envs $ENVS --particles $PARTICLES --steps $STEPS --lists adaptive"
 
+for round in $(seq 1 "${ROUNDS:-1}"); do
 if want new; then
-part "granular, this solver"
-# the default (quiet skipped, resting lists kept), without kept lists, then without either (as before d0d7ebb)
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 \
-  --skip-quiet on --keep-lists on off --out "$OUT/granular_new.json"; check "granular, this solver"
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse --neighbor-steps 1 \
-  --skip-quiet off --keep-lists off --out "$OUT/granular_new_all_solved.json"; check "granular, all solved"
-fi
-if [[ $DEVICE == cuda* ]] && want profile; then
-  part "granular, GPU time per kernel, settled scene, quiet particles skipped, resting lists kept and not (a second round of part 1)"
-  PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled --neighbor-steps 1 --skip-quiet on \
-    --keep-lists on off --profile --out "$OUT/granular_profile.json"; check "granular profile"
-fi
-if want tests; then
-part "granular tests"
-PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider tests/test_granular.py 2>&1 | tail -15
-check "granular tests"
+part "granular, this solver, round $round"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled collapse rest --neighbor-steps 1 \
+  --skip-quiet auto on --out "$OUT/granular_new_r$round.json"; check "granular, 4 x 4"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 2 --iterations 4 --scene settled collapse rest \
+  --neighbor-steps 1 --out "$OUT/granular_new_2x4_r$round.json"; check "granular, 2 x 4"
 fi
 if [[ -d .stage/old ]] && want old; then
-  part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null))"
+  part "granular, the staged old solver ($(cat .stage/old/COMMIT 2>/dev/null)), round $round"
   # its benchmark puts its own regolith_sim first on the path
   PYTHONPATH=$SITE python .stage/old/benchmarks/bench_granular.py $B ${OLD_ARGS:---substeps 4 --iterations 2} \
-    --scene collapse settled --out "$OUT/granular_old.json"; check "granular, old solver"
+    --scene collapse settled --out "$OUT/granular_old_r$round.json"; check "granular, old solver"
+fi
+done
+if [[ $DEVICE == cuda* ]] && want profile; then
+  part "granular, GPU time per kernel, settled scene, 4 x 4 and 2 x 4"
+  PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --scene settled --neighbor-steps 1 --profile \
+    --out "$OUT/granular_profile.json"; check "granular profile"
+  PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 2 --iterations 4 --scene settled \
+    --neighbor-steps 1 --profile --out "$OUT/granular_profile_2x4.json"; check "granular profile 2 x 4"
+fi
+if want tests; then
+part "granular tests, defaults"
+PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider -rf tests/test_granular.py 2>&1 | tail -15
+check "granular tests"
+part "granular tests, 2 x 4 as the default"
+rm -rf /tmp/regolith_sim_2x4 && cp -r "$ROOT/regolith_sim" /tmp/regolith_sim_2x4
+sed -i 's/^    substeps: int = 4 /    substeps: int = 2 /' /tmp/regolith_sim_2x4/regolith_sim/granular.py
+path_2x4=${new_path/$ROOT\/regolith_sim:/\/tmp\/regolith_sim_2x4:}  # the copy instead of this regolith_sim
+PYTHONPATH=$path_2x4 python -c \
+  "from regolith_sim.granular import GranularConfig as G; import regolith_sim; print(regolith_sim.__file__, G().substeps, G().iterations)"
+PYTHONPATH=$path_2x4 python -m pytest -q -p no:cacheprovider -rf \
+  tests/test_granular.py 2>&1 | tail -15
+check "granular tests, 2 x 4"
 fi
 if want settings; then
-part "granular, this solver, 4 x 2, 2 x 4 and 2 x 2"
+part "granular, this solver, 4 x 2 and 2 x 2"
 PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 4 --iterations 2 --scene settled collapse \
-  --neighbor-steps 1 --skip-quiet on off --keep-lists on off --out "$OUT/granular_new_4x2.json"; check "granular, 4 x 2"
-PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 2 --iterations 4 2 --scene settled collapse \
-  --neighbor-steps 1 --skip-quiet on off --keep-lists on off --out "$OUT/granular_new_2_substeps.json"; check "granular, 2 substeps"
+  --neighbor-steps 1 --out "$OUT/granular_new_4x2.json"; check "granular, 4 x 2"
+PYTHONPATH=$new_path python benchmarks/bench_granular.py $B --substeps 2 --iterations 2 --scene settled collapse \
+  --neighbor-steps 1 --out "$OUT/granular_new_2x2.json"; check "granular, 2 x 2"
 fi
 if [[ $DEVICE == cuda* ]] && { [[ -n ${DREAMER:-} ]] || [[ " ${PARTS:-} " == *" dreamer "* ]]; }; then
   part "DreamerV3 training throughput"

@@ -382,8 +382,9 @@ def test_quiet_particles_are_skipped_and_the_pile_rests_as_before(pile_cache, li
     and skipped, the marks follow the rule, and the pile rests as it does with every particle
     solved: as many asleep, the same positions to a small fraction of a radius."""
     terrain = flat_terrain()
-    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE), terrain, DT,
-                                            seed=1)
+    # settled with skipping, on either device (on CUDA it is off by default)
+    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE, skip_quiet=True),
+                                            terrain, DT, seed=1)
     runs = {}
     for skip in (True, False):
         solver = solver_with(N_PILE, terrain, neighbor_rebuild=lists, skip_quiet=skip)
@@ -392,6 +393,8 @@ def test_quiet_particles_are_skipped_and_the_pile_rests_as_before(pile_cache, li
             solver.step(DT)
         runs[skip] = solver
     skipping, solving = runs[True], runs[False]
+    assert skipping.skip_quiet and not solving.skip_quiet
+    assert solver_with(8).skip_quiet == (not solving.device.is_cuda)  # the default: on the CPU only
     assert not solving.quiet.numpy().any()
     quiet = skipping.quiet.numpy().astype(bool)
     assert quiet.mean() > 0.5, quiet.mean()
@@ -415,10 +418,10 @@ def test_a_tool_digs_into_a_quiet_pile(pile_cache, lists):
     """A cup swept at 1 m/s through a pile at rest, whose particles are mostly quiet (skipped):
     it wakes what it touches and no particle centre enters its walls or the ground."""
     terrain = flat_terrain()
-    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE), terrain, DT,
-                                            seed=1)
+    positions, velocities, _ = settled_pile(PileConfig(), GranularConfig(particles_per_env=N_PILE, skip_quiet=True),
+                                            terrain, DT, seed=1)
     geometry, _ = cup_geometry(inner=0.02, wall=0.003, depth=0.02)
-    solver = solver_with(N_PILE, terrain, tools=[geometry], neighbor_rebuild=lists)
+    solver = solver_with(N_PILE, terrain, tools=[geometry], neighbor_rebuild=lists, skip_quiet=True)
     solver.set_state(positions, velocities)
     speed, tool_z = 1.0, float(np.percentile(positions[:, 2], 60))
     x_tool = float(positions[:, 0].min()) - 0.03

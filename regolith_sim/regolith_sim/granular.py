@@ -25,7 +25,7 @@ Each physics step is split into `substeps`. Per substep of length h:
                    substeps in a row that rests on other particles and does not touch the tool is put
                    back where it was (sleeping, Macklin 2014, 4.5), which stops the slow creep of a
                    Jacobi-solved pile; free-flying particles and particles the tool pushes never sleep
-  Quiet particles (GranularConfig.skip_quiet): a sleeping particle whose listed neighbours all sleep
+  Quiet particles (GranularConfig.skip_quiet, on the CPU): a sleeping particle whose listed neighbours all sleep
   too would only be put back where it was at the substep's end, so each substep marks them first
   and skips their contact pass and shape projections. Their sleeping neighbours still see them
   move within the substep as they would: a quiet particle replays where it stood after each
@@ -164,8 +164,12 @@ class GranularConfig:
     # pass and shape projections (see the module's docstring): 94% of a settled 20k pile after
     # 0.2 s at rest (CPU), as many asleep as without skipping (98%), positions within 1e-5 m.
     # Once a tool has woken a pile, fewer are quiet: 11% of that pile after a plate pushed 20 cm
-    # through it (as many awake as without skipping).
-    skip_quiet: bool = True
+    # through it (as many awake as without skipping). None: on the CPU (a settled pile's dig 2.0-2.4x
+    # as fast), off on CUDA, where skipping made every scene measured slower, 16 x 100k at 4 x 4 on
+    # one H200 (benchmarks/bench_granular.py): the plate's dig by 6%, the collapse by 2-3%, even the
+    # pile at rest with 56% quiet by 4-5%. A warp of 32 threads saves only where all are quiet, and
+    # marking them costs a pass over the lists each substep.
+    skip_quiet: bool | None = None
     cuda_graph: bool = True  # capture each physics step in a CUDA graph on CUDA devices
 
 
@@ -994,6 +998,7 @@ class GranularSolver:
             raise ValueError(f"sort_every must be an integer >= 1, got {config.sort_every!r}")
         self._listed_tool_speed = np.zeros(num_envs)  # the tools' speeds when they were built
         self.neighbor_builds = 0
+        self.skip_quiet = (not self.device.is_cuda) if config.skip_quiet is None else bool(config.skip_quiet)
         self.grid = _CellGrid(num_envs, self.n_per_env, config.hash_grid_dim or (128 if self.device.is_cuda else 64),
                               dev)
 
@@ -1317,7 +1322,7 @@ class GranularSolver:
             launches.append(wp.launch(kernel, n, args, device=self.device, record_cmd=True))
 
         for sub in range(cfg.substeps):
-            if cfg.skip_quiet:
+            if self.skip_quiet:
                 record(_mark_quiet, [self.neighbors, self.neighbor_count, self.extra_count, cfg.max_neighbors,
                                      self.extra_slots, self.slow_substeps, cfg.sleep_substeps, self.quiet])
             record(_predict, [self.x, self.v, self.x_prev, self.dx, self.inv_mass, self.gravity, self.n_per_env, h,
@@ -1332,7 +1337,7 @@ class GranularSolver:
                         cfg.substeps, self.tool_pos, self.tool_rot, self.tool_lin_vel, self.tool_ang_vel,
                         self.tool_com, self.sdf, *self.s_dims, self.s_origin, self.s_voxel, self.tool_impulse,
                         self.tool_angular_impulse, self.touches_tool, self.dx, self.delta, self.quiet,
-                        self.sleep_path, it, self.slow_substeps, int(cfg.skip_quiet), cfg.sleep_substeps - 1])
+                        self.sleep_path, it, self.slow_substeps, int(self.skip_quiet), cfg.sleep_substeps - 1])
             record(_update_velocities, [self.x, self.x_prev, self.v, self.dx, self.inv_mass, counts_prev,
                                         self.touches_tool, self.gravity, self.n_per_env, h, cfg.sleep_threshold,
                                         cfg.sleep_substeps, self.slow_substeps, cfg.max_speed, self.quiet])
