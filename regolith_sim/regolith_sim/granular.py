@@ -76,10 +76,10 @@ class GranularConfig:
     # Contact iterations per substep. The iterations, more than the substeps, carry a pile's weight to
     # the ground and set how steep it stays: at mu 0.9, 3000-particle piles stand at 25.6 deg with
     # 4 x 4 and 24.0 with 2 x 4, at 19-22 deg with 2 iterations (benchmarks/results/solver_settings.json,
-    # CUDA). 2 x 4 runs 1.5x as fast (16 envs x 100k on one H200: 0.95-0.97x real time; 4 x 4:
-    # 0.62-0.65x) and passes all of tests/test_granular.py on the CPU, but on CUDA its two-step
-    # adaptive lists miss 3 contacts where the test allows 2: their skins' speed factor was sized at
-    # 4 substeps.
+    # CUDA). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100, 2026-12-22: 1.03x real time, 4 x 4
+    # 0.66x; README) and passes all of tests/test_granular.py on the CPU and on CUDA: the setting of
+    # the paper's scale (scripts/train_excavation.py's default). 4 x 4 stays the default here, the
+    # physical validation's.
     iterations: int = 4
     relaxation: float = 1.0  # Jacobi over-relaxation, capped at a pair's full correction; 1 = plain averaging
     kinetic_friction_ratio: float = 0.85  # mu_k = ratio * mu_s
