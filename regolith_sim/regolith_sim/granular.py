@@ -74,9 +74,9 @@ class GranularConfig:
     radius: float = 0.004  # m
     substeps: int = 4  # per physics step
     # Contact iterations per substep. The iterations, more than the substeps, carry a pile's weight to
-    # the ground and set how steep it stays: at mu 0.9, 3000-particle piles stand at 25.6 deg with
-    # 4 x 4 and 24.0 with 2 x 4, at 19-22 deg with 2 iterations (benchmarks/results/solver_settings.json,
-    # CUDA). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100, 2026-12-22: 1.03x real time, 4 x 4
+    # the ground and set how steep it stays: at mu 0.9, 3000-particle piles stand at 23.7 deg with
+    # 4 x 4 and 24.0 with 2 x 4, at 18.6-21.7 deg with 2 iterations (benchmarks/results/solver_settings.json,
+    # CUDA, seeds 0-3). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100, 2026-12-22: 1.03x real time, 4 x 4
     # 0.66x; README) and passes all of tests/test_granular.py on the CPU and on CUDA: the setting of
     # the paper's scale (scripts/train_excavation.py's default). 4 x 4 stays the default here, the
     # physical validation's.
