@@ -98,8 +98,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--minutes", type=float, default=0.0, help="wall-clock budget of the training (0: none)")
     ap.add_argument("--envs", type=int, default=16)
     ap.add_argument("--particles", type=int, default=GranularConfig.particles_per_env, help="per environment")
-    # 2 x 4, not the solver's 4 x 4: as steep piles, every granular test passed on CPU and CUDA, and
-    # 16 envs x 100k faster than real time on one H100 (1.03x; 4 x 4 0.66x; README's GPU table)
+    # 2 x 4, not the solver's 4 x 4: as steep piles, every granular test passed on CUDA, and 16 envs
+    # x 100k faster than real time on one H100 (1.03x; 4 x 4 0.66x; README's GPU table)
     ap.add_argument("--substeps", type=int, default=2, help="granular substeps per physics step")
     ap.add_argument("--iterations", type=int, default=4, help="granular contact iterations per substep")
     ap.add_argument("--mode", default="adaptive", choices=["ik", "osc-part", "adaptive"])

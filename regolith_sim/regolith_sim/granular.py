@@ -77,9 +77,10 @@ class GranularConfig:
     # the ground and set how steep it stays: at mu 0.9, 3000-particle piles stand at 23.7 deg with
     # 4 x 4 and 24.0 with 2 x 4, at 18.6-21.7 deg with 2 iterations (benchmarks/results/solver_settings.json,
     # CUDA, seeds 0-3). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100, 2026-12-22: 1.03x real time, 4 x 4
-    # 0.66x; README) and passes all of tests/test_granular.py on the CPU and on CUDA: the setting of
-    # the paper's scale (scripts/train_excavation.py's default). 4 x 4 stays the default here, the
-    # physical validation's.
+    # 0.66x; README) and passes all of tests/test_granular.py on CUDA (on the CPU all but the
+    # comparison of a resting pile with and without quiet particles skipped, just outside its
+    # bounds): the setting of the paper's scale (scripts/train_excavation.py's default). 4 x 4 stays
+    # the default here, the physical validation's.
     iterations: int = 4
     relaxation: float = 1.0  # Jacobi over-relaxation, capped at a pair's full correction; 1 = plain averaging
     kinetic_friction_ratio: float = 0.85  # mu_k = ratio * mu_s
@@ -100,7 +101,9 @@ class GranularConfig:
     max_speed: float = 4.0  # m/s, and never more than 0.9 r per substep
     shape_restitution: float = 0.0  # position-based contacts: perfectly inelastic
     # Cells per axis of each environment's (periodic) cell grid; 0: 128 on CUDA, 64 on CPU, halved
-    # while all environments' cells would exceed 2^24 (64 for 16 environments). Every build clears
+    # while all environments' cells would exceed 2^25 (_CellGrid.MAX_CELLS: 128 up to 16
+    # environments, 64 up to 128). A period shorter than the pile is wide aliases cells far apart
+    # into one query: more candidates, the same lists (the distance test drops them). Every build clears
     # the ends of all cells, 4 bytes each: more than the kernels of a few thousand particles on a CPU
     # at 128 (64 there: 1.10-1.15x faster steps at 3k-20k particles, the same trajectory: a cell
     # shared by distant points only adds candidates that the distance test drops).
