@@ -25,9 +25,9 @@ Each physics step is split into `substeps`. Per substep of length h:
                    substeps in a row that rests on other particles and does not touch the tool is put
                    back where it was (sleeping, Macklin 2014, 4.5), which stops the slow creep of a
                    Jacobi-solved pile; free-flying particles and particles the tool pushes never sleep
-  Quiet particles (GranularConfig.skip_quiet, on the CPU): a sleeping particle whose listed neighbours all sleep
-  too would only be put back where it was at the substep's end, so each substep marks them first
-  and skips their contact pass and shape projections. Their sleeping neighbours still see them
+  Quiet particles (GranularConfig.skip_quiet, on the CPU): a sleeping particle whose listed
+  neighbours all sleep too would only be put back where it was at the substep's end, so each
+  substep marks them first and skips their contact pass and shape projections. Their sleeping neighbours still see them
   move within the substep as they would: a quiet particle replays where it stood after each
   iteration of the last substep in which it was solved (its neighbourhood asleep, every substep
   of a sleeping region repeats the one before). Without the replay, sleeping particles at the
@@ -75,12 +75,12 @@ class GranularConfig:
     substeps: int = 4  # per physics step
     # Contact iterations per substep. The iterations, more than the substeps, carry a pile's weight to
     # the ground and set how steep it stays: at mu 0.9, 3000-particle piles stand at 23.7 deg with
-    # 4 x 4 and 24.0 with 2 x 4, at 18.6-21.7 deg with 2 iterations (benchmarks/results/solver_settings.json,
-    # CUDA, seeds 0-3). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100, 2026-12-22: 1.03x real time, 4 x 4
-    # 0.66x; README) and passes all of tests/test_granular.py on CUDA (on the CPU all but the
-    # comparison of a resting pile with and without quiet particles skipped, just outside its
-    # bounds): the setting of the paper's scale (scripts/train_excavation.py's default). 4 x 4 stays
-    # the default here, the physical validation's.
+    # 4 x 4 and 24.0 with 2 x 4, at 18.6-21.7 deg with 2 iterations (CUDA, seeds 0-3,
+    # benchmarks/results/solver_settings.json). 2 x 4 runs 1.6x as fast (16 envs x 100k on one H100,
+    # 2026-12-22: 1.03x real time, 4 x 4 0.66x; README) and passes all of tests/test_granular.py on
+    # CUDA (on the CPU all but the comparison of a resting pile with and without quiet particles
+    # skipped, just outside its bounds): the setting of the paper's scale (the default of
+    # scripts/train_excavation.py). 4 x 4 stays the default here, the physical validation's.
     iterations: int = 4
     relaxation: float = 1.0  # Jacobi over-relaxation, capped at a pair's full correction; 1 = plain averaging
     kinetic_friction_ratio: float = 0.85  # mu_k = ratio * mu_s
@@ -723,11 +723,11 @@ def _shape_contacts(
     """First applies the particle-particle corrections of this iteration (delta), then projects
     each particle out of the shapes (one pass over the particles instead of two), and records where
     it stands (sleep_path). A quiet particle replays its recorded path instead; only the tool is
-    tested against it, and one that the tool touches is solved. Only a particle that may be quiet in
-    the next substep records its path (record_paths: quiet particles are skipped at all; slow for
-    record_from substeps at this one's start: one more and it sleeps), and x_prev is written only
-    where a contact moved it (most particles touch no shape): fewer writes, though on an H100 the
-    pass took only 1% less."""
+    tested against it, and one that the tool touches is solved. Paths are recorded only where quiet
+    particles are skipped at all (record_paths) and only by a particle that may be quiet in the next
+    substep (slow for record_from substeps at this one's start: one more and it sleeps); x_prev is
+    written only where a contact moved it (most particles touch no shape). Fewer writes, though on an
+    H100 the pass took only 1% less."""
     i = wp.tid()
     touches_tool[i] = 0
     if inv_mass[i] == 0.0:
