@@ -590,6 +590,34 @@ def test_spatial_sort_moves_storage_not_particles(lists):
     np.testing.assert_array_equal(sorted_.particle_id.numpy()[n:], np.arange(n, 2 * n))
 
 
+def test_count_fast_follows_particles_through_storage_sorts():
+    """count_fast (the dust metric's count, on the device) against numpy on the velocities read back
+    by particle index: the particles faster than a speed now and at any call since clear_fast,
+    each counted once although the sorts move them between storage slots; per environment."""
+    rng = np.random.default_rng(11)
+    n = 400
+    blobs = [np.array([0.5, 0.0, -0.1]) + rng.uniform(-0.03, 0.03, (n, 3)) for _ in range(2)]
+    solver = GranularSolver(GranularConfig(particles_per_env=n, neighbor_rebuild="adaptive"), 2,
+                            [flat_terrain()] * 2)
+    solver.set_material(1500.0, 0.9, 0.1)
+    solver.set_gravity(G_MOON)
+    solver.set_state(np.stack(blobs), rng.normal(0, 0.2, (2, n, 3)))
+    speed = 0.4
+    ever = np.zeros((2, n), dtype=bool)
+    for step in range(12):
+        solver.step(DT)
+        if step == 6:
+            solver.clear_fast(1)
+            ever[1] = False
+        for env in range(2):
+            fast = np.linalg.norm(solver.env_velocities(env), axis=1) > speed
+            ever[env] |= fast
+            assert solver.count_fast(env, speed) == (fast.sum(), ever[env].sum())
+    assert not np.array_equal(solver.particle_id.numpy(), np.arange(2 * n))  # storage did move
+    now = (np.linalg.norm(solver.env_velocities(0), axis=1) > speed).sum()
+    assert 0 < now < ever[0].sum() < n  # the test means something: some slowed down, some never fast
+
+
 @pytest.mark.parametrize("lists", LISTS)
 def test_environments_do_not_interact(lists):
     """Two environments with overlapping particles: environment 0 evolves exactly as it does beside a

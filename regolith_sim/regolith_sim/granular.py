@@ -534,6 +534,23 @@ def _unlisted_contacts(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(
 
 
 @wp.kernel
+def _mark_fast(v: wp.array(dtype=wp.vec3), particle_id: wp.array(dtype=wp.int32), offset: int, speed2: float,
+               marked: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+    """counts[0]: particles of the slots from offset faster than sqrt(speed2) now; counts[1]: those
+    among them marked for the first time. Marks are by particle index, so they follow particles
+    through storage sorts."""
+    t = wp.tid()
+    s = offset + t
+    vs = v[s]
+    if wp.dot(vs, vs) > speed2:
+        wp.atomic_add(counts, 0, 1)
+        p = particle_id[s]
+        if marked[p] == 0:
+            marked[p] = 1
+            wp.atomic_add(counts, 1, 1)
+
+
+@wp.kernel
 def _max_displacement(x: wp.array(dtype=wp.vec3), x_listed: wp.array(dtype=wp.vec3),
                       v: wp.array(dtype=wp.vec3), result: wp.array(dtype=float)):
     i = wp.tid()
@@ -971,6 +988,9 @@ class GranularSolver:
         self.touches_tool = wp.zeros(n, dtype=wp.int32, device=dev)
         self.slow_substeps = wp.zeros(n, dtype=wp.int32, device=dev)   # toward sleep_substeps
         self.quiet = wp.zeros(n, dtype=wp.int32, device=dev)  # skipped this substep (skip_quiet)
+        self._fast_marked = wp.zeros(n, dtype=wp.int32, device=dev)  # by particle index (count_fast)
+        self._fast_counts = wp.zeros(2, dtype=wp.int32, device=dev)
+        self._fast_ever = np.zeros(num_envs, dtype=np.int64)
         # where each particle stood after each iteration of the last substep it was solved in,
         # relative to x_prev: a quiet particle's neighbours see it go the same way again (entry
         # iteration * n + i)
@@ -1194,6 +1214,25 @@ class GranularSolver:
 
     def velocities(self) -> np.ndarray:
         return self._in_particle_order(self.v).reshape(self.num_envs, self.n_per_env, 3)
+
+    def count_fast(self, env: int, speed: float) -> tuple[int, int]:
+        """How many of env's particles are faster than speed now, and how many have been at any call
+        since clear_fast(env) (each particle once). Computed on the device: two integers come back,
+        not the environment's velocities (which, read every control step, took most of a 16 x 100k
+        environment's step)."""
+        env = int(env)
+        self._fast_counts.zero_()
+        wp.launch(_mark_fast, self.n_per_env, [self.v, self.particle_id, env * self.n_per_env, float(speed) ** 2,
+                                               self._fast_marked, self._fast_counts], device=self.device)
+        now, new = (int(c) for c in self._fast_counts.numpy())
+        self._fast_ever[env] += new
+        return now, int(self._fast_ever[env])
+
+    def clear_fast(self, env: int) -> None:
+        """Forget which of env's particles count_fast has seen fast."""
+        env = int(env)
+        self._fast_marked[env * self.n_per_env:(env + 1) * self.n_per_env].zero_()
+        self._fast_ever[env] = 0
 
     # ------------------------------------------------------------------------------ stepping
     def step(self, dt: float, tool_poses: list | None = None) -> tuple[np.ndarray, np.ndarray]:

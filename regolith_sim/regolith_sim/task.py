@@ -26,7 +26,7 @@ Metrics (the paper's Table 1):
   times one particle's volume (4/3 pi r^3).
 - dust: the fraction of particles that were faster than `dust_speed` (0.02 m/s) at any sampled instant
   of the episode so far (cumulative), sampled every control step; `dust_fraction` is the same at the
-  current instant.
+  current instant. Counted on the particles' device (GranularSolver.count_fast), by particle.
 - jerk: the time average over control steps of the mean over joints of the squared joint jerk,
   jerk = (qd_t - 2 qd_{t-1} + qd_{t-2}) / dt^2 at the control rate (rad/s^3).
 """
@@ -162,8 +162,8 @@ class Episode:
     steps: int = 0
     particle_terms: dict = dataclasses.field(default_factory=dict)
     particle_terms_time: float = -np.inf
-    dusted: np.ndarray | None = None  # (N,) bool: ever faster than dust_speed
-    dust_now: float = 0.0
+    dust_now: float = 0.0  # fraction of the particles faster than dust_speed at the last control step
+    dust_cumulative: float = 0.0  # fraction ever faster than dust_speed (the solver's count_fast)
     jerk_sum: float = 0.0
     jerk_count: int = 0
     qd_history: list = dataclasses.field(default_factory=list)
@@ -268,7 +268,7 @@ class ExcavationTask:
 
         ep.z_ref = float(np.percentile(positions[:, 2], 95))
         ep.pile_center = np.array([*positions[:, :2].mean(axis=0), ep.z_ref])
-        ep.dusted = np.zeros(len(positions), dtype=bool)
+        self.sim.granular.clear_fast(env)
         self.episodes[env] = ep
         return {"episode_id": ep.episode_id, "seed": seed, "tool": mounted.name,
                 "terrain": "flat" if terrain_seed is None else f"seed:{terrain_seed}", **ep.material,
@@ -318,7 +318,6 @@ class ExcavationTask:
         terms["reward/top_down"] = w["reward/top_down"] * (1.0 - np.tanh((1.0 - pointing_down) / 0.15))
 
         t = self.episode_time(env)
-        positions = velocities = None
         if t - ep.particle_terms_time >= cfg.particle_term_interval - 1e-9:
             positions, velocities = self._particles(env)
             ep.particle_terms = self._particle_terms(ep, positions, velocities)
@@ -334,12 +333,10 @@ class ExcavationTask:
         terms["penalty/torque"] = max(-w["penalty/torque"] * float(np.sum(arm.tau_measured ** 2)), -4.0)
         terms["penalty/joint_acc"] = max(-w["penalty/joint_acc"] * float(np.sum(arm.qdd ** 2)), -4.0)
 
-        # metrics bookkeeping at the control rate
-        if velocities is None:
-            positions, velocities = self._particles(env)
-        fast = np.linalg.norm(velocities, axis=1) > cfg.dust_speed
-        ep.dusted |= fast
-        ep.dust_now = float(fast.mean())
+        # metrics bookkeeping at the control rate (the dust count on the particles' device)
+        fast_now, fast_ever = self.sim.granular.count_fast(env, cfg.dust_speed)
+        n = self.sim.granular.n_per_env
+        ep.dust_now, ep.dust_cumulative = fast_now / n, fast_ever / n
         ep.qd_history = (ep.qd_history + [arm.qd.copy()])[-3:]
         if len(ep.qd_history) == 3:
             jerk = (ep.qd_history[2] - 2 * ep.qd_history[1] + ep.qd_history[0]) / self.dt_control ** 2
@@ -378,6 +375,6 @@ class ExcavationTask:
             "particles_lifted": int(in_band.sum()), "particles_stabilized": int(stable.sum()),
             "excavated_volume": float(stable.sum() * self.particle_volume_l),
             "dust_fraction": ep.dust_now,
-            "dust_cumulative": float(ep.dusted.mean()) if ep.dusted is not None else 0.0,
+            "dust_cumulative": ep.dust_cumulative,
             "jerk_mean_squared": ep.jerk_sum / max(ep.jerk_count, 1),
         }
