@@ -4,10 +4,11 @@ Pinocchio OSC controllers, Warp particles, the task's rewards), without a learne
 second over all environments, the real-time factor (simulated s per wall s), and where a step's
 wall time goes.
 
-Each control step (50 Hz) runs 5 physics steps (250 Hz); per physics step the particles advance
-on their device and hand the tool wrenches back to the host (granular), then each environment's
-MuJoCo arm steps (arms) after its controller computed the torques (controllers); the task's
-per-step and per-control-step work (rewards, observations) is the rest. Actions are uniform in
+Each control step (50 Hz) runs 5 physics steps (250 Hz); per physics step the particles' step is
+queued on their device (particles launch), each environment's controller computes its torques
+meanwhile (controllers), the host then waits for the tool wrenches (particles wait: the device time
+the controllers did not hide; on the CPU the particles run inside the launch) and each MuJoCo arm
+steps (arms); the task's per-step and per-control-step work (rewards, observations) is the rest. Actions are uniform in
 [-1, 1] (seeded): what the arms do does not matter for the cost, only that the tools move.
 One named terrain for every environment, so the pile is settled once (and cached).
 
@@ -70,7 +71,8 @@ def run(device: str, envs: int, particles: int, substeps: int, iterations: int, 
         env.step(actions())
     totals = collections.defaultdict(float)
     sim = env.task.sim
-    sim.granular.step = timed(totals, "granular", sim.granular.step)
+    sim.granular.launch_step = timed(totals, "particles launch", sim.granular.launch_step)
+    sim.granular.step_wrench = timed(totals, "particles wait", sim.granular.step_wrench)
     for arm in sim.arms:
         arm.step = timed(totals, "arms", arm.step)
     for ctl in env.controllers:

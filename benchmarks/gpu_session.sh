@@ -6,7 +6,7 @@
 #   here:   scripts/stage_device.sh             (STAGE_OLD=<commit> also stages that commit's solver)
 #   there:  call 1 and 2 of stage_device.sh's header, call 2 ending in:  bash benchmarks/gpu_session.sh
 #
-# Parts (PARTS="new profile tests old settings dreamer", any of them; default all but dreamer):
+# Parts (PARTS="new profile tests old settings env dreamer", any of them; default all but dreamer):
 # (1) new: granular, 16 envs x 100k, one-step adaptive lists with resting lists kept, the default 4
 #     substeps x 4 iterations and 2 x 4 (the setting that meets the paper's real-time target, README),
 #     on the settled pile dug by the plate, the collapsing pyramid and the pile at rest, quiet
@@ -17,7 +17,10 @@
 #     benchmark takes: its lists serve one step each, it has no --neighbor-steps), for an A/B on one
 #     card; (5) settings: 4 x 2 and 2 x 2 (the cheaper settings of README's table); (6) dreamer (or
 #     DREAMER=1): DreamerV3 training throughput (paper_proprio, train ratio 256, compiled).
-# ROUNDS=2 repeats part 1 (and part 4), interleaved, for a second round on the same card.
+#     (7) env: the whole excavation environment (bench_env.py: arms, controllers, particles, task),
+#     16 x 100k at 2 x 4 (and the staged old commit's, where .stage/old has its bench_env.py), then
+#     4 x 4 and 1 env x 100k (needs STAGE_EXCAVATION=1 staging).
+# ROUNDS=2 repeats parts 1, 4 and 7's A/B, interleaved, for a second round on the same card.
 set -uo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$ROOT"
@@ -74,6 +77,24 @@ PYTHONPATH=$path_2x4 python -c \
 PYTHONPATH=$path_2x4 python -m pytest -q -p no:cacheprovider -rf \
   tests/test_granular.py 2>&1 | tail -15
 check "granular tests, 2 x 4"
+fi
+if want env; then
+  E="--device $DEVICE --particles $PARTICLES --steps ${ENV_STEPS:-100} --warmup 10"
+  for round in $(seq 1 "${ROUNDS:-1}"); do
+    part "whole environment, this tree, 2 x 4, round $round"
+    PYTHONPATH=$new_path python benchmarks/bench_env.py $E --envs "$ENVS" --substeps 2 --iterations 4 \
+      --out "$OUT/env_new_2x4_r$round.json"; check "env, 2 x 4"
+    if [[ -f .stage/old/benchmarks/bench_env.py ]]; then
+      part "whole environment, the staged old tree ($(cat .stage/old/COMMIT)), 2 x 4, round $round"
+      PYTHONPATH=$SITE:$SITE/cmeel.prefix/lib/python3.12/site-packages python .stage/old/benchmarks/bench_env.py $E \
+        --envs "$ENVS" --substeps 2 --iterations 4 --out "$OUT/env_old_2x4_r$round.json"; check "env, old tree"
+    fi
+  done
+  part "whole environment, this tree, 4 x 4 and 1 env at 2 x 4"
+  PYTHONPATH=$new_path python benchmarks/bench_env.py $E --envs "$ENVS" --substeps 4 --iterations 4 \
+    --out "$OUT/env_new_4x4.json"; check "env, 4 x 4"
+  PYTHONPATH=$new_path python benchmarks/bench_env.py $E --envs 1 --substeps 2 --iterations 4 \
+    --out "$OUT/env_new_1env.json"; check "env, 1 env"
 fi
 if want settings; then
 part "granular, this solver, 4 x 2 and 2 x 2"

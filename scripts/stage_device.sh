@@ -113,7 +113,12 @@ rm -rf "$STAGE/dl" "$STAGE/site" "$STAGE/site.tar.xz"
 WARP_CACHE_PATH=$STAGE/kernels "$PY" "$ROOT/scripts/aot_kernels.py" --arch 90
 if [[ -n "${STAGE_OLD:-}" ]]; then
   mkdir -p "$STAGE/old"
-  git archive "$STAGE_OLD" regolith_sim benchmarks/bench_granular.py | tar -x -C "$STAGE/old"
+  # what its benchmarks import; the whole environment's (bench_env.py) where that commit has it
+  old_paths=(regolith_sim benchmarks/bench_granular.py)
+  for path in regolith_osc_controller regolith_policy benchmarks/bench_env.py; do
+    git cat-file -e "$STAGE_OLD:$path" 2>/dev/null && old_paths+=("$path")
+  done
+  git archive "$STAGE_OLD" "${old_paths[@]}" | tar -x -C "$STAGE/old"
   git rev-parse --short "$STAGE_OLD" > "$STAGE/old/COMMIT"
   # its modules differ from this tree's: compile them ahead of time too
   WARP_CACHE_PATH=$STAGE/kernels "$PY" - "$STAGE/old/regolith_sim" <<'PYEOF'

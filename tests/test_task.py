@@ -65,6 +65,18 @@ def test_a_step_split_in_halves_is_the_same_step():
     np.testing.assert_array_equal(a.task.sim.last_tool_wrench, b.task.sim.last_tool_wrench)
     with pytest.raises(RuntimeError, match="step_particles"):
         b.task.sim.step_arms(tau)  # the second half twice
+    granular = b.task.sim.granular
+    with pytest.raises(RuntimeError, match="launch_step"):
+        granular.step_wrench()  # no step queued
+    granular.launch_step(b.task.sim.dt)
+    with pytest.raises(RuntimeError, match="twice"):
+        granular.launch_step(b.task.sim.dt)  # its wrench would be lost
+    granular.step_wrench()
+    # a reset between the halves (the node starts over): the abandoned half's wrench is dropped
+    b.task.sim.step_particles()
+    b.task.sim.step_particles()
+    b.task.sim.step_arms(tau)
+    assert b.task.sim.arms[0].time == pytest.approx(a.task.sim.arms[0].time + b.task.sim.dt)  # one arm step
 
 
 def test_domain_randomization_and_initial_pose_within_ranges():

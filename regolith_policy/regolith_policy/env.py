@@ -154,8 +154,9 @@ class ExcavationEnv:
                 ctl.set_action(np.clip(actions[env], -1.0, 1.0), stamp=arm.time)
         for _ in range(self.task.physics_per_control):
             self.task.before_physics_step()
+            sim.step_particles()  # queued on a GPU: the controllers below run while it does
             tau = np.stack([ctl.compute(arm.q, arm.qd, arm.time) for ctl, arm in zip(self.controllers, sim.arms)])
-            sim.step(tau)
+            sim.step_arms(tau)
         rewards = np.zeros(self.num_envs)
         lasts = np.zeros(self.num_envs, dtype=bool)
         terms = []

@@ -1055,6 +1055,7 @@ class GranularSolver:
         self._make_tool_inputs()
         # impulse and angular impulse on each tool, one buffer: one zeroing and one read per step
         self._tool_wrench = wp.zeros(2 * num_envs, dtype=wp.vec3, device=dev)
+        self._launched_dt = None  # dt of a step launch_step() queued whose wrench is not read yet
         self.tool_impulse = self._tool_wrench[:num_envs]
         self.tool_angular_impulse = self._tool_wrench[num_envs:]
 
@@ -1244,11 +1245,29 @@ class GranularSolver:
         mean wrench the particles applied to each tool over the step, world frame, torque about the
         tool's center of mass.
         """
+        self.launch_step(dt, tool_poses)
+        return self.step_wrench()
+
+    def launch_step(self, dt: float, tool_poses: list | None = None) -> None:
+        """step() without its wait: on CUDA this returns once the step is queued on the device, so the
+        host can work (the arms' controllers) while it runs; step_wrench() then waits for its wrench.
+        Anything else that reads the particles also waits for the queued step (one stream)."""
+        if self._launched_dt is not None:
+            # the last step's wrench would be lost, and its tool inputs are copied from a pinned host
+            # buffer that refilling before the device has read it would race
+            raise RuntimeError("launch_step() twice without step_wrench() in between")
         if tool_poses is not None:  # one host -> device copy into fixed buffers (graph-safe)
             self._pack_tool_inputs(tool_poses)
             wp.copy(self._tool_inputs, self._tool_inputs_host)
         self.advance(dt)
-        wrench = self._tool_wrench.numpy().astype(np.float64) / dt
+        self._launched_dt = float(dt)
+
+    def step_wrench(self) -> tuple[np.ndarray, np.ndarray]:
+        """The wrench of the step launch_step() queued (step()'s return value), after it has run."""
+        if self._launched_dt is None:
+            raise RuntimeError("step_wrench() needs launch_step() first")
+        wrench = self._tool_wrench.numpy().astype(np.float64) / self._launched_dt
+        self._launched_dt = None
         return wrench[:self.num_envs], wrench[self.num_envs:]
 
     def advance(self, dt: float) -> None:

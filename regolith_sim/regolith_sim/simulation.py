@@ -58,7 +58,7 @@ class ExcavationSim:
         for env, (tool, terrain) in enumerate(zip(tools, terrains)):
             self.configure(env, tool, terrain)
         self.last_tool_wrench = np.zeros((config.num_envs, 6))
-        self._particle_wrench = None  # between step_particles and step_arms
+        self._particles_stepped = False  # between step_particles and step_arms
 
     @property
     def num_envs(self) -> int:
@@ -98,17 +98,23 @@ class ExcavationSim:
 
     def step_particles(self) -> None:
         """The first half of a step (1. and 2.): it needs no torques, so a lockstep simulator runs it
-        while the controller computes them. step_arms(torques) completes the step."""
+        while the controller computes them. step_arms(torques) completes the step. On CUDA it only
+        queues the particles' step: the host is free until step_arms waits for its wrench."""
+        if self._particles_stepped:
+            # a reset between the halves (the simulator node starts over from the new state): the
+            # abandoned step's wrench belongs to no arm step
+            self.granular.step_wrench()
         poses = [self.tool_state(e) if self.tools[e] is not None else None for e in range(self.num_envs)]
-        self._particle_wrench = self.granular.step(self.dt, poses)
+        self.granular.launch_step(self.dt, poses)
+        self._particles_stepped = True
 
     def step_arms(self, torques: np.ndarray) -> None:
         """The second half of a step (3.), after step_particles."""
-        if self._particle_wrench is None:
+        if not self._particles_stepped:
             raise RuntimeError("step_arms() needs step_particles() first (or use step())")
         torques = np.asarray(torques, dtype=np.float64).reshape(self.num_envs, 7)
-        force, torque = self._particle_wrench
-        self._particle_wrench = None
+        force, torque = self.granular.step_wrench()
+        self._particles_stepped = False
         for e, arm in enumerate(self.arms):
             if self.tools[e] is not None:
                 arm.set_tool_wrench(force[e], torque[e])
