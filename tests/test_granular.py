@@ -609,11 +609,19 @@ def test_count_fast_follows_particles_through_storage_sorts():
         if step == 6:
             solver.clear_fast(1)
             ever[1] = False
-        for env in range(2):
+        envs = [[0, 1], [1], [1, 0]][step % 3]  # one call for several, in any order, or for one
+        expected_now = []
+        for env in envs:
             fast = np.linalg.norm(solver.env_velocities(env), axis=1) > speed
             ever[env] |= fast
-            assert solver.count_fast(env, speed) == (fast.sum(), ever[env].sum())
+            expected_now.append(fast.sum())
+        now, so_far = solver.count_fast(envs, speed)
+        np.testing.assert_array_equal(now, expected_now)
+        np.testing.assert_array_equal(so_far, ever[envs].sum(axis=1))
     assert not np.array_equal(solver.particle_id.numpy(), np.arange(2 * n))  # storage did move
+    for bad in ([2], [-1], [0, 0]):
+        with pytest.raises(ValueError, match="distinct environments"):
+            solver.count_fast(bad, speed)
     now = (np.linalg.norm(solver.env_velocities(0), axis=1) > speed).sum()
     assert 0 < now < ever[0].sum() < n  # the test means something: some slowed down, some never fast
 

@@ -159,13 +159,10 @@ class ExcavationEnv:
             sim.step_arms(tau)
         rewards = np.zeros(self.num_envs)
         lasts = np.zeros(self.num_envs, dtype=bool)
-        terms = []
-        for env in range(self.num_envs):
-            if firsts[env]:
-                terms.append({})
-                continue
-            t = self.task.after_control_step(env, actions[env])
-            terms.append(t)
+        stepped = np.flatnonzero(~firsts).tolist()
+        terms = [{} for _ in range(self.num_envs)]
+        for env, t in zip(stepped, self.task.after_control_steps(stepped, actions[stepped])):
+            terms[env] = t
             rewards[env] = sum(t.values())
             if self.task.truncated(env):
                 lasts[env] = True

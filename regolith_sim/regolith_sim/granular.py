@@ -534,20 +534,20 @@ def _unlisted_contacts(sorted_ids: wp.array(dtype=wp.int32), sorted_x: wp.array(
 
 
 @wp.kernel
-def _mark_fast(v: wp.array(dtype=wp.vec3), particle_id: wp.array(dtype=wp.int32), offset: int, speed2: float,
-               marked: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
-    """counts[0]: particles of the slots from offset faster than sqrt(speed2) now; counts[1]: those
-    among them marked for the first time. Marks are by particle index, so they follow particles
-    through storage sorts."""
-    t = wp.tid()
-    s = offset + t
+def _mark_fast(v: wp.array(dtype=wp.vec3), particle_id: wp.array(dtype=wp.int32), envs: wp.array(dtype=wp.int32),
+               n_per_env: int, speed2: float, marked: wp.array(dtype=wp.int32), counts: wp.array(dtype=wp.int32)):
+    """For the k-th listed environment: counts[2k] its particles faster than sqrt(speed2) now,
+    counts[2k + 1] those among them marked for the first time. Marks are by particle index, so they
+    follow particles through storage sorts."""
+    k, t = wp.tid()
+    s = envs[k] * n_per_env + t
     vs = v[s]
     if wp.dot(vs, vs) > speed2:
-        wp.atomic_add(counts, 0, 1)
+        wp.atomic_add(counts, 2 * k, 1)
         p = particle_id[s]
         if marked[p] == 0:
             marked[p] = 1
-            wp.atomic_add(counts, 1, 1)
+            wp.atomic_add(counts, 2 * k + 1, 1)
 
 
 @wp.kernel
@@ -989,7 +989,6 @@ class GranularSolver:
         self.slow_substeps = wp.zeros(n, dtype=wp.int32, device=dev)   # toward sleep_substeps
         self.quiet = wp.zeros(n, dtype=wp.int32, device=dev)  # skipped this substep (skip_quiet)
         self._fast_marked = wp.zeros(n, dtype=wp.int32, device=dev)  # by particle index (count_fast)
-        self._fast_counts = wp.zeros(2, dtype=wp.int32, device=dev)
         self._fast_ever = np.zeros(num_envs, dtype=np.int64)
         # where each particle stood after each iteration of the last substep it was solved in,
         # relative to x_prev: a quiet particle's neighbours see it go the same way again (entry
@@ -1216,18 +1215,24 @@ class GranularSolver:
     def velocities(self) -> np.ndarray:
         return self._in_particle_order(self.v).reshape(self.num_envs, self.n_per_env, 3)
 
-    def count_fast(self, env: int, speed: float) -> tuple[int, int]:
-        """How many of env's particles are faster than speed now, and how many have been at any call
-        since clear_fast(env) (each particle once). Computed on the device: two integers come back,
-        not the environment's velocities (which, read every control step, took most of a 16 x 100k
-        environment's step)."""
-        env = int(env)
-        self._fast_counts.zero_()
-        wp.launch(_mark_fast, self.n_per_env, [self.v, self.particle_id, env * self.n_per_env, float(speed) ** 2,
-                                               self._fast_marked, self._fast_counts], device=self.device)
-        now, new = (int(c) for c in self._fast_counts.numpy())
-        self._fast_ever[env] += new
-        return now, int(self._fast_ever[env])
+    def count_fast(self, envs, speed: float) -> tuple[np.ndarray, np.ndarray]:
+        """For each of envs (a sequence of environment indices): how many of its particles are faster
+        than speed now, and how many have been at any call since clear_fast(env) (each particle once).
+        Computed on the device in one launch: two integers an environment come back, not the
+        velocities (which, read every control step, took most of a 16 x 100k environment's step),
+        and in one copy for all of them (one per environment cost 16 waits a control step)."""
+        envs = np.asarray(envs, dtype=np.int32).reshape(-1)
+        if envs.size == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        if envs.min() < 0 or envs.max() >= self.num_envs or np.unique(envs).size != envs.size:
+            raise ValueError(f"count_fast needs distinct environments in [0, {self.num_envs}), got {envs.tolist()}")
+        counts = wp.zeros(2 * envs.size, dtype=wp.int32, device=self.device)
+        wp.launch(_mark_fast, (envs.size, self.n_per_env),
+                  [self.v, self.particle_id, wp.array(envs, dtype=wp.int32, device=self.device), self.n_per_env,
+                   float(speed) ** 2, self._fast_marked, counts], device=self.device)
+        now, new = counts.numpy().reshape(-1, 2).astype(np.int64).T
+        self._fast_ever[envs] += new
+        return now, self._fast_ever[envs].copy()
 
     def clear_fast(self, env: int) -> None:
         """Forget which of env's particles count_fast has seen fast."""

@@ -305,6 +305,21 @@ class ExcavationTask:
     # ------------------------------------------------------------------------------ reward
     def after_control_step(self, env: int, action: np.ndarray | None) -> dict[str, float]:
         """Reward terms of the control step just completed (and metric bookkeeping)."""
+        return self.after_control_steps([env], [action])[0]
+
+    def after_control_steps(self, envs, actions) -> list[dict[str, float]]:
+        """after_control_step for several environments (actions: one per env, or None), with one
+        dust count on the particles' device for all of them."""
+        envs = [int(e) for e in envs]
+        if len(actions) != len(envs):
+            raise ValueError(f"need one action (or None) per environment: {len(envs)} envs, {len(actions)} actions")
+        fast_now, fast_ever = self.sim.granular.count_fast(envs, self.config.dust_speed)
+        n = self.sim.granular.n_per_env
+        for env, now, ever in zip(envs, fast_now, fast_ever):
+            self.episodes[env].dust_now, self.episodes[env].dust_cumulative = now / n, ever / n
+        return [self._control_step_terms(env, action) for env, action in zip(envs, actions)]
+
+    def _control_step_terms(self, env: int, action: np.ndarray | None) -> dict[str, float]:
         cfg = self.config
         w = dict(cfg.weights)
         ep = self.episodes[env]
@@ -333,10 +348,7 @@ class ExcavationTask:
         terms["penalty/torque"] = max(-w["penalty/torque"] * float(np.sum(arm.tau_measured ** 2)), -4.0)
         terms["penalty/joint_acc"] = max(-w["penalty/joint_acc"] * float(np.sum(arm.qdd ** 2)), -4.0)
 
-        # metrics bookkeeping at the control rate (the dust count on the particles' device)
-        fast_now, fast_ever = self.sim.granular.count_fast(env, cfg.dust_speed)
-        n = self.sim.granular.n_per_env
-        ep.dust_now, ep.dust_cumulative = fast_now / n, fast_ever / n
+        # metrics bookkeeping at the control rate (the dust counted by after_control_steps)
         ep.qd_history = (ep.qd_history + [arm.qd.copy()])[-3:]
         if len(ep.qd_history) == 3:
             jerk = (ep.qd_history[2] - 2 * ep.qd_history[1] + ep.qd_history[0]) / self.dt_control ** 2
