@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 for package in ("regolith_sim", "regolith_osc_controller", "regolith_policy"):
     sys.path.insert(0, str(ROOT / package))
 
+from machine import cpu_name  # noqa: E402
 from regolith_policy.env import EnvConfig, ExcavationEnv  # noqa: E402
 from regolith_sim.granular import GranularConfig  # noqa: E402
 from regolith_sim.simulation import SimConfig  # noqa: E402
@@ -93,18 +94,6 @@ def run(device: str, envs: int, particles: int, substeps: int, iterations: int, 
             "wall_shares": shares}
 
 
-def cpu_model() -> str:
-    """The host's CPU (the environment's arms, controllers and task run there: GPU machines of one
-    kind differ by their hosts)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu", help="the particles' Warp device")
@@ -133,7 +122,7 @@ def main(argv=None) -> int:
     out.write_text(json.dumps({
         "benchmark": "env (benchmarks/bench_env.py)",
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "device_name": wp.get_device(args.device).name, "host": platform.node(), "cpu": cpu_model(),
+        "device_name": wp.get_device(args.device).name, "host": platform.node(), "cpu": cpu_name(),
         "results": results}, indent=1))
     print(f"wrote {out}")
     return 0
