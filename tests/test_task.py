@@ -255,3 +255,12 @@ def test_bad_reset_arguments_are_rejected():
     with pytest.raises(ValueError, match="actions have 18"):
         env.reset()
         env.step(np.zeros((1, 12)))
+    before = env.task.sim.arms[0].time, env.task.sim.granular.positions()
+    nan_action = np.zeros((1, 18))
+    nan_action[0, 4] = np.nan
+    with pytest.raises(ValueError, match="non-finite actions in environments \\[0\\]"):
+        env.step(nan_action)
+    # rejected before anything moved: neither the arm nor the particles stepped
+    assert env.task.sim.arms[0].time == before[0]
+    np.testing.assert_array_equal(env.task.sim.granular.positions(), before[1])
+    env.step(np.zeros((1, 18)))  # and the environment goes on

@@ -143,18 +143,21 @@ class ExcavationEnv:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
         if actions.shape[1] != self.action_dim:
             raise ValueError(f"{self.mode.label} actions have {self.action_dim} values, got {actions.shape[1]}")
+        if not np.isfinite(actions).all():  # before anything moves: nothing is half done
+            raise ValueError(f"non-finite actions in environments {np.flatnonzero(~np.isfinite(actions).all(1)).tolist()}")
         firsts = self._needs_reset.copy()
         for env in np.flatnonzero(firsts):
             self._reset_env(env)
         sim = self.task.sim
-        for env, ctl in enumerate(self.controllers):
-            if not firsts[env]:
-                arm = sim.arms[env]
-                ctl.compute(arm.q, arm.qd, arm.time)  # the pose the action is relative to
-                ctl.set_action(np.clip(actions[env], -1.0, 1.0), stamp=arm.time)
-        for _ in range(self.task.physics_per_control):
+        for k in range(self.task.physics_per_control):
             self.task.before_physics_step()
-            sim.step_particles()  # queued on a GPU: the controllers below run while it does
+            sim.step_particles()  # queued on a GPU: the host work below runs while it does
+            if k == 0:
+                for env, ctl in enumerate(self.controllers):
+                    if not firsts[env]:
+                        arm = sim.arms[env]
+                        ctl.compute(arm.q, arm.qd, arm.time)  # the pose the action is relative to
+                        ctl.set_action(np.clip(actions[env], -1.0, 1.0), stamp=arm.time)
             tau = np.stack([ctl.compute(arm.q, arm.qd, arm.time) for ctl, arm in zip(self.controllers, sim.arms)])
             sim.step_arms(tau)
         rewards = np.zeros(self.num_envs)
