@@ -45,7 +45,8 @@ CONTROL_RATE_HZ = 50.0
 
 
 def timed(totals: dict, name: str, fn):
-    """fn, adding its wall time to totals[name] (the device is synchronized by what fn returns)."""
+    """fn, adding its wall time on the host to totals[name] (a CUDA launch returns before the device
+    is done: the rest of the particles' time shows in the call that waits for their wrench)."""
     def wrapper(*args, **kwargs):
         t0 = time.perf_counter()
         out = fn(*args, **kwargs)
