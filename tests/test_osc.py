@@ -303,6 +303,38 @@ def test_action_map_is_affine_and_clipped():
         action_to_command(np.zeros(6), cfg, mode="adaptive")
 
 
+def test_clamped_gain_map_is_srbs():
+    """SRB's Franka (Isaac Lab's OSC action): Kp = clip(120 a, 10, 250), zeta = clip(1.0 a, 0.5, 2.5).
+    An untrained policy (a = 0) starts at the floor, Kp 10 and zeta 0.5, where the affine map starts in
+    the middle (130, 1.5); Kp tops out at 120 and zeta at 1.0."""
+    cfg = ControllerConfig(gain_mapping="clamped")
+    assert (cfg.stiffness_scale, cfg.damping_ratio_scale) == (120.0, 1.0)
+
+    def gains(kp_action, zeta_action):
+        c = action_to_command(np.concatenate((np.zeros(6), np.full(6, kp_action), np.full(6, zeta_action))), cfg)
+        return c.stiffness[0], c.damping_ratio[0]
+
+    assert gains(0.0, 0.0) == (10.0, 0.5)  # the untrained policy's gains
+    assert gains(-1.0, -1.0) == (10.0, 0.5)  # a negative action clamps at the floor, not below it
+    assert gains(1.0 / 12.0, 0.5) == pytest.approx((10.0, 0.5))  # where the clamp ends
+    assert gains(0.5, 0.8) == pytest.approx((60.0, 0.8))
+    assert gains(1.0, 1.0) == pytest.approx((120.0, 1.0))  # the tops SRB's scales reach
+    affine = action_to_command(np.zeros(18), ControllerConfig())
+    np.testing.assert_allclose([affine.stiffness[0], affine.damping_ratio[0]], [130.0, 1.5])
+    wide = ControllerConfig(gain_mapping="clamped", stiffness_scale=400.0, damping_ratio_scale=4.0)
+    c = action_to_command(np.concatenate((np.zeros(6), np.full(6, 1.0), np.full(6, 1.0))), wide)
+    np.testing.assert_allclose([c.stiffness[0], c.damping_ratio[0]], [250.0, 2.5])  # clipped at the limits
+    # the inverse map returns an action that maps back to the same command
+    a = np.concatenate((np.full(6, 0.3), np.linspace(0.1, 1.0, 6), np.linspace(0.55, 1.0, 6)))
+    back = command_to_action(action_to_command(a, cfg), cfg)
+    np.testing.assert_allclose(action_to_command(back, cfg).stiffness, action_to_command(a, cfg).stiffness)
+    np.testing.assert_allclose(back, a, atol=1e-12)
+    with pytest.raises(ConfigError, match="gain_mapping"):
+        ControllerConfig(gain_mapping="srb-ish")
+    with pytest.raises(ConfigError, match="stiffness_scale"):
+        ControllerConfig(stiffness_scale=0.0)
+
+
 # --------------------------------------------------------------------------------- config
 def test_yaml_equals_the_defaults():
     params = yaml.safe_load((REPO / "regolith_osc_controller/config/controller.yaml").read_text())

@@ -20,7 +20,7 @@ controller:
     singular_damping: 0.01
 
     # --- tool: center point (flange frame) and payload --------------------------------------------
-    tcp_offset: [0.0, 0.0, 0.0]
+    tcp_offset: [0.0, 0.0, 0.1]   # the tool point of every tool (regolith_sim.panda.TOOL_POINT)
     payload_mass: 0.0
     payload_com: [0.0, 0.0, 0.0]
     payload_inertia: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # ixx iyy izz ixy ixz iyz about the COM
@@ -33,6 +33,10 @@ controller:
     zeta_min: [0.5, 0.5, 0.5, 0.5, 0.5, 0.5]
     zeta_max: [2.5, 2.5, 2.5, 2.5, 2.5, 2.5]
     osc_part_damping_ratio: 1.0
+    gain_mapping: affine          # affine: [-1, 1] onto [kp_min, kp_max], [zeta_min, zeta_max] (untrained: Kp 130,
+                                  # zeta 1.5) | clamped: SRB's clip(scale a, min, max) (untrained: Kp 10, zeta 0.5)
+    stiffness_scale: 120.0        # clamped: Kp = clip(120 a, kp_min, kp_max) (SRB's Franka)
+    damping_ratio_scale: 1.0      # clamped: zeta = clip(1.0 a, zeta_min, zeta_max)
     max_translation: 0.25         # m; larger displacements are rejected
     max_rotation: 0.5             # rad
 

@@ -11,11 +11,17 @@ the base frame panda_link0):
 - displacement: translation = a[0:3] * translation_scale (default 0.1 m per unit), rotation vector
   = a[3:6] * rotation_scale (default 0.1 rad per unit). The target is the TCP pose when the command
   is set, displaced in the base frame: p_d = p + dp, R_d = exp(drot) R.
-- stiffness: Kp = kp_min + (a + 1) / 2 * (kp_max - kp_min), default [10, 250] (N/m translation,
-  Nm/rad rotation); a = -1 gives kp_min, a = +1 kp_max, a = 0 the middle.
-- damping ratio (adaptive only): zeta = zeta_min + (a + 1) / 2 * (zeta_max - zeta_min), default
-  [0.5, 2.5]; the controller applies Kd = 2 zeta sqrt(Kp). osc-part uses the fixed
-  osc_part_damping_ratio, ik has no task gains (a stiff joint-space loop tracks the IK solution).
+- stiffness and damping ratio, by ControllerConfig.gain_mapping:
+  "affine" (default): Kp = kp_min + (a + 1) / 2 * (kp_max - kp_min), default [10, 250] (N/m
+  translation, Nm/rad rotation); a = -1 gives kp_min, a = +1 kp_max, a = 0 the middle (130: where an
+  untrained policy, a ~ 0, starts). Adaptive only: zeta = zeta_min + (a + 1) / 2 * (zeta_max -
+  zeta_min), default [0.5, 2.5] (untrained: 1.5).
+  "clamped" (SRB's configurations, Isaac Lab's OSC action): Kp = clip(stiffness_scale a, kp_min,
+  kp_max), zeta = clip(damping_ratio_scale a, zeta_min, zeta_max), scales 120 and 1: Kp reaches
+  only 10..120 and zeta 0.5..1.0; an untrained policy starts at the floor, Kp 10 and zeta 0.5 (the
+  reference's scaling has no offset, so a <= 1/12, a <= 0.5 all clamp there).
+  The controller applies Kd = 2 zeta sqrt(Kp). osc-part uses the fixed osc_part_damping_ratio, ik
+  has no task gains (a stiff joint-space loop tracks the IK solution).
 
 robosuite orders its variable-impedance actions the other way round ([zeta, Kp, delta]); this
 project puts the pose first, as the paper's figure does.
@@ -93,6 +99,23 @@ def _affine(a: np.ndarray, low, high) -> np.ndarray:
     return low + 0.5 * (a + 1.0) * (high - low)
 
 
+def _gain(a: np.ndarray, low, high, scale: float, mapping: str) -> np.ndarray:
+    """One gain block (Kp or zeta) from its normalized actions, by the config's gain_mapping."""
+    if mapping == "clamped":
+        return np.clip(scale * a, np.asarray(low, dtype=float), np.asarray(high, dtype=float))
+    return _affine(a, low, high)
+
+
+def _ungain(x, low, high, scale: float, mapping: str) -> np.ndarray:
+    """The action of a gain block (a preimage where the clamped map is flat)."""
+    x = np.asarray(x, dtype=float)
+    if mapping == "clamped":
+        return x / scale
+    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    span = np.where(high > low, high - low, 1.0)
+    return 2.0 * (x - low) / span - 1.0
+
+
 def action_to_command(action, config: ControllerConfig = ControllerConfig(), mode=None) -> Command:
     """Normalized action (6, 12 or 18 values) -> Command. The mode follows from the length unless
     given (then the length must match). Entries are clipped to [-1, 1]; non-finite ones raise."""
@@ -108,23 +131,22 @@ def action_to_command(action, config: ControllerConfig = ControllerConfig(), mod
     if not np.all(np.isfinite(a)):
         raise ValueError(f"action has non-finite entries: {a.tolist()}")
     a = np.clip(a, -1.0, 1.0)
-    stiffness = _affine(a[6:12], config.kp_min, config.kp_max) if mode >= Mode.OSC_PART else None
-    zeta = _affine(a[12:18], config.zeta_min, config.zeta_max) if mode == Mode.ADAPTIVE else None
+    stiffness = _gain(a[6:12], config.kp_min, config.kp_max, config.stiffness_scale,
+                      config.gain_mapping) if mode >= Mode.OSC_PART else None
+    zeta = _gain(a[12:18], config.zeta_min, config.zeta_max, config.damping_ratio_scale,
+                 config.gain_mapping) if mode == Mode.ADAPTIVE else None
     return Command(mode=mode, translation=a[0:3] * config.translation_scale,
                    rotation=a[3:6] * config.rotation_scale, stiffness=stiffness, damping_ratio=zeta)
 
 
 def command_to_action(command: Command, config: ControllerConfig = ControllerConfig()) -> np.ndarray:
     """The inverse map (clipped to [-1, 1]), e.g. for recording what a scripted command means."""
-    def unaffine(x, low, high):
-        low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        span = np.where(high > low, high - low, 1.0)
-        return 2.0 * (np.asarray(x, dtype=float) - low) / span - 1.0
-
     parts = [np.asarray(command.translation, dtype=float) / config.translation_scale,
              np.asarray(command.rotation, dtype=float) / config.rotation_scale]
     if command.mode >= Mode.OSC_PART:
-        parts.append(unaffine(command.stiffness, config.kp_min, config.kp_max))
+        parts.append(_ungain(command.stiffness, config.kp_min, config.kp_max, config.stiffness_scale,
+                             config.gain_mapping))
     if command.mode == Mode.ADAPTIVE:
-        parts.append(unaffine(command.damping_ratio, config.zeta_min, config.zeta_max))
+        parts.append(_ungain(command.damping_ratio, config.zeta_min, config.zeta_max, config.damping_ratio_scale,
+                             config.gain_mapping))
     return np.clip(np.concatenate(parts), -1.0, 1.0)

@@ -19,6 +19,7 @@ from regolith_sim import panda
 
 MODES = ("ik", "osc-part", "adaptive")
 DECOUPLINGS = ("full", "partial")
+GAIN_MAPPINGS = ("affine", "clamped")
 
 # The simulator's lunar gravity (regolith_sim.arm.LUNAR_GRAVITY; not imported to keep MuJoCo out).
 LUNAR_GRAVITY = 1.625
@@ -63,7 +64,9 @@ class ControllerConfig:
 
     # --- tool: center point and payload -------------------------------------------------------
     # Tool center point in the flange frame (panda_link8), m; the controlled and published frame.
-    tcp_offset: tuple[float, ...] = (0.0, 0.0, 0.0)
+    # The tool point, the same for every tool (regolith_sim.panda.TOOL_POINT): what the policy
+    # observes and commands then tells nothing of the mounted tool's geometry.
+    tcp_offset: tuple[float, ...] = tuple(float(x) for x in panda.TOOL_POINT)
     # Tool mass (kg), center of mass (m, flange frame) and inertia about the center of mass
     # (kg m^2, flange axes: ixx, iyy, izz, ixy, ixz, iyz), added to panda_joint7's body.
     payload_mass: float = 0.0
@@ -79,6 +82,15 @@ class ControllerConfig:
     zeta_max: tuple[float, ...] = _six(2.5)
     # Fixed damping ratio of osc-part (its commands carry stiffness only).
     osc_part_damping_ratio: float = 1.0
+    # How normalized stiffness / damping-ratio actions become gains (regolith_osc_controller.actions):
+    # "affine" maps [-1, 1] onto [kp_min, kp_max] and [zeta_min, zeta_max]: an untrained policy (a ~ 0)
+    # starts in the middle, Kp 130, zeta 1.5. "clamped" is SRB's (Isaac Lab's OSC action):
+    # Kp = clip(stiffness_scale a, kp_min, kp_max), zeta = clip(damping_ratio_scale a, zeta_min, zeta_max)
+    # with SRB's Franka scales 120 and 1: only Kp 10..120 and zeta 0.5..1.0 are reachable, an
+    # untrained policy starts at the floor (Kp 10, zeta 0.5), and a <= 1/12 (Kp) or a <= 0.5 (zeta) clamps.
+    gain_mapping: str = "affine"
+    stiffness_scale: float = 120.0
+    damping_ratio_scale: float = 1.0
     # Commands displacing the target further than this are rejected (norms; the default action
     # scale reaches at most sqrt(3) * 0.1).
     max_translation: float = 0.25
@@ -140,9 +152,12 @@ class ControllerConfig:
                 need(all(math.isfinite(v) for v in values), f"{field.name} must be finite, got {value}")
         need(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
         need(self.decoupling in DECOUPLINGS, f"decoupling must be one of {DECOUPLINGS}, got {self.decoupling!r}")
+        need(self.gain_mapping in GAIN_MAPPINGS, f"gain_mapping must be one of {GAIN_MAPPINGS}, got "
+             f"{self.gain_mapping!r}")
         positive = ("control_rate_hz", "translation_scale", "rotation_scale", "max_translation",
                     "max_rotation", "command_timeout", "singular_threshold", "ik_singular_threshold",
-                    "ik_natural_frequency", "ik_damping_ratio", "tau_rate_max", "osc_part_damping_ratio")
+                    "ik_natural_frequency", "ik_damping_ratio", "tau_rate_max", "osc_part_damping_ratio",
+                    "stiffness_scale", "damping_ratio_scale")
         for name in positive:
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         non_negative = ("gravity", "nullspace_stiffness", "nullspace_damping_ratio", "singular_damping",

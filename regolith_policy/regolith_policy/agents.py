@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from regolith_policy.scripted import ScriptedConfig, ScriptedScooper
+from regolith_sim import panda
 from regolith_sim.task import proprio_observation
 
 
@@ -22,14 +23,15 @@ class AgentObservation:
     q: np.ndarray  # (7,) rad
     qd: np.ndarray  # (7,) rad/s
     tau: np.ndarray  # (7,) Nm, measured
-    tcp: np.ndarray  # (3,) tool centre point, world
+    tcp: np.ndarray  # (3,) the tool point (the controller's ee_pose: panda.TOOL_POINT on the flange), world
     rotation: np.ndarray  # (3, 3) flange rotation, world
     mouth_direction: np.ndarray  # (3,) the tool's mouth direction, flange frame
     is_first: bool = False
     depth: dict | None = None  # depth0, depth1 -> (H, W, 1) uint8 (regolith_sim.render.depth_observation)
-    tool_center_point: np.ndarray | None = None  # (3,) flange frame, from the tool's description
+    tool_center_point: np.ndarray | None = None  # (3,) the tool's own cutting edge, flange frame (its description)
     tool_vertices: np.ndarray | None = None  # (V, 3) the tool's mesh, flange frame
     stamp_ns: int = 0  # the joint state's stamp (sim or hardware time)
+    tool_point: np.ndarray = dataclasses.field(default_factory=lambda: panda.TOOL_POINT.copy())  # tcp's offset, flange
 
     def proprio(self) -> np.ndarray:
         return proprio_observation(self.q, self.tau, self.tcp, self.rotation)
@@ -55,7 +57,7 @@ class ScriptedAgent:
 
     def act(self, obs: AgentObservation) -> np.ndarray:
         return self._scooper.act(obs.time, obs.tcp, obs.rotation, obs.mouth_direction,
-                                 obs.tool_center_point, obs.tool_vertices)
+                                 obs.tool_center_point, obs.tool_vertices, control_point=obs.tool_point)
 
     @property
     def phase(self) -> str:

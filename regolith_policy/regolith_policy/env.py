@@ -23,6 +23,7 @@ import numpy as np
 from regolith_osc_controller.actions import ACTION_DIM, parse_mode
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.osc import Controller
+from regolith_sim import panda
 from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
 from regolith_sim.render.renderer import RendererConfig
 from regolith_sim.simulation import SimConfig
@@ -68,6 +69,10 @@ class ExcavationEnv:
         self.config = config
         self.mode = parse_mode(config.mode)
         self.action_dim = ACTION_DIM[self.mode]
+        if not np.allclose(config.controller.tcp_offset, panda.TOOL_POINT):
+            # the task observes and rewards panda.TOOL_POINT: the controller must move the same point
+            raise ValueError(f"controller tcp_offset {config.controller.tcp_offset} is not the observed tool point "
+                             f"{panda.TOOL_POINT.tolist()}")
         self.task = ExcavationTask(config.task, config.sim, progress=progress)
         self.num_envs = self.task.num_envs
         self.controllers: list[Controller] = [None] * self.num_envs
@@ -101,9 +106,10 @@ class ExcavationEnv:
                                           terrain=self.config.terrain)
         self._episode_counts[env] += 1
         tool = self.task.episodes[env].tool
+        # the controller moves the tool point (the config's tcp_offset, panda.TOOL_POINT by default), as
+        # the graph's controller does: the same for every tool, so actions mean the same on each
         cfg = dataclasses.replace(
             self.config.controller.with_payload(tool.mass, tool.center_of_mass, tool.inertia),
-            tcp_offset=tuple(float(x) for x in tool.tool_center_point),
             control_rate_hz=self.config.sim.physics_rate_hz, mode=self.mode.label)
         self.controllers[env] = Controller(cfg)
         self._needs_reset[env] = False
@@ -184,7 +190,8 @@ class ExcavationEnv:
         return np.asarray(self.task.episodes[env].tool.mouth_direction)
 
     def agent_observation(self, env: int):
-        """What the policy node would see of environment `env` (see regolith_policy.agents)."""
+        """What the policy node would see of environment `env` (see regolith_policy.agents): the tool
+        point's pose, and the tool's description (its own centre point and mesh) beside it."""
         from regolith_policy.agents import AgentObservation
         arm, tool = self.task.sim.arms[env], self.task.episodes[env].tool
         tcp, R = self.tool_pose(env)

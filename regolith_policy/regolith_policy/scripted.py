@@ -2,9 +2,9 @@
 hold. It is the graph's default agent until a trained DreamerV3 checkpoint beats it, and stays a
 reference: it knows where the pile is (as an operator would), nothing of its material.
 
-It acts on what hardware observes: the tool centre point's pose (the controller's ee_pose) and the
-mounted tool's own description (mouth direction, centre point and mesh: regolith_msgs/ToolGeometry),
-and emits normalized actions
+It acts on what hardware observes: the tool point's pose (the controller's ee_pose, the point every
+tool shares) and the mounted tool's own description (mouth direction, centre point and mesh:
+regolith_msgs/ToolGeometry), and emits normalized actions
 (adaptive: 18 values = 6 pose deltas, 6 stiffness, 6 damping-ratio entries in [-1, 1]; the first
 6 or 12 for ik / osc-part), mapped by regolith_osc_controller.actions like any policy's.
 """
@@ -144,11 +144,28 @@ class ScriptedScooper:
         return target_p - position, _rotvec(target_R @ rotation.T)
 
     def act(self, t: float, position: np.ndarray, rotation: np.ndarray, mouth_flange: np.ndarray,
-            tcp_flange=None, vertices=None) -> np.ndarray:
+            tcp_flange=None, vertices=None, control_point=None) -> np.ndarray:
         """Action for the tool centre point at `position` with flange rotation `rotation` at time t
         (s since the episode's start); mouth_flange: the tool's mouth direction in the flange frame;
         tcp_flange, vertices: the tool's centre point and mesh vertices in the flange frame (optional:
-        without them the dig depth is that of the centre point)."""
+        without them the dig depth is that of the centre point). control_point: where on the flange
+        `position` is, when the controller moves that point (the tool point every tool shares)
+        rather than the tool's centre point: the plan stays the centre point's, and each move becomes
+        the control point's (a turn about the control point carries the centre point along)."""
+        if control_point is None or tcp_flange is None:
+            return self._act(t, position, rotation, mouth_flange, tcp_flange, vertices)
+        rotation = np.asarray(rotation, float)
+        offset = rotation @ (np.asarray(tcp_flange, float) - np.asarray(control_point, float))  # world
+        action = self._act(t, np.asarray(position, float) + offset, rotation, mouth_flange, tcp_flange, vertices)
+        cfg = self.config
+        dr = action[3:6].astype(float) * cfg.rotation_scale
+        turn = np.linalg.norm(dr)
+        swing = (_axis_angle(dr, turn) - np.eye(3)) @ offset if turn > 1e-9 else np.zeros(3)
+        action[:3] = np.clip(action[:3] - swing / cfg.translation_scale, -1.0, 1.0)
+        return action
+
+    def _act(self, t: float, position: np.ndarray, rotation: np.ndarray, mouth_flange: np.ndarray,
+             tcp_flange=None, vertices=None) -> np.ndarray:
         cfg = self.config
         position, rotation = np.asarray(position, float), np.asarray(rotation, float)
         if self._dig is None:

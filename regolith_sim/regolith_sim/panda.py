@@ -18,6 +18,11 @@ import numpy as np
 JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 LINK_NAMES = tuple(f"panda_link{i}" for i in range(0, 8))
 FLANGE_LINK = "panda_link8"
+# The tool point the policy observes, the controller moves and the reward measures: 0.1 m along the
+# flange's z axis for every tool (SRB's end-effector frame), so that neither the observation nor the
+# action's meaning tells the tool's geometry. A tool's own cutting edge (Tool.tool_center_point) is in
+# its description only (regolith_msgs/ToolGeometry), for the scripted baseline and the renderer.
+TOOL_POINT = np.array([0.0, 0.0, 0.1])
 BASE_LINK = "panda_link0"
 
 # Datasheet limits (equal to the URDF's).

@@ -7,8 +7,9 @@ ee_pose (geometry_msgs/PoseStamped, base_frame) of the tool center point. Times 
 messages' stamps, never from the wall clock, so the node works with use_sim_time.
 
 Parameters: every field of ControllerConfig (config/controller.yaml), read-only after start, and
-- follow_tool_geometry (true): take the TCP offset and the payload from the latched /tool/geometry
-  (regolith_msgs/ToolGeometry) whenever a tool is mounted, instead of the static parameters;
+- follow_tool_geometry (true): take the payload from the latched /tool/geometry
+  (regolith_msgs/ToolGeometry) whenever a tool is mounted, instead of the static parameters (the TCP
+  stays tcp_offset, the tool point of every tool: the tool's own centre point is not the policy's);
 - command_lockstep (false): at every joint state whose stamp is a multiple of 1/command_rate_hz,
   answer only once the command stamped with that joint state has arrived (or command_wait_timeout
   wall seconds have passed, counted as a miss), so that a lockstep run is deterministic: the policy
@@ -30,7 +31,6 @@ torque. On shutdown it publishes a zero torque (g(q) when add_gravity).
 from __future__ import annotations
 
 import collections
-import dataclasses
 import signal
 import sys
 import threading
@@ -273,18 +273,17 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------------------ commands
     def _on_tool(self, msg: ToolGeometry) -> None:
-        """A tool was mounted: its TCP and payload replace the configured ones (controller reset)."""
+        """A tool was mounted: its payload replaces the configured one (controller reset); the TCP stays
+        tcp_offset, the same tool point for every tool."""
         try:
             inertia = np.asarray(msg.inertia, dtype=float)
-            values = [msg.mass, msg.center_of_mass.x, msg.center_of_mass.y, msg.center_of_mass.z,
-                      msg.tool_center_point.x, msg.tool_center_point.y, msg.tool_center_point.z]
+            values = [msg.mass, msg.center_of_mass.x, msg.center_of_mass.y, msg.center_of_mass.z]
             if inertia.shape != (9,) or not np.all(np.isfinite(inertia)) or not np.all(np.isfinite(values)) \
                     or msg.mass < 0:
                 raise ValueError(f"mass {msg.mass}, inertia {inertia.tolist()}")
             com = (msg.center_of_mass.x, msg.center_of_mass.y, msg.center_of_mass.z)
-            tcp = (msg.tool_center_point.x, msg.tool_center_point.y, msg.tool_center_point.z)
-            config = dataclasses.replace(self.config.with_payload(msg.mass, com, inertia.reshape(3, 3)),
-                                         tcp_offset=tcp)
+            config = self.config.with_payload(msg.mass, com, inertia.reshape(3, 3))
+            tcp = config.tcp_offset
             config.validate()
         except (ValueError, ConfigError) as err:
             self.get_logger().error(f"ignoring unusable tool geometry {msg.name!r}: {err}")

@@ -91,7 +91,8 @@ class PolicyNode(Node):
             options = {"seed": int(p("seed", 0)), "low_precision": bool(p("cpu_low_precision", True))}
         self.controller_config = ControllerConfig.from_mapping({
             k: p(k, v) for k, v in ControllerConfig().to_mapping().items()
-            if k in ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max")})
+            if k in ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max",
+                     "gain_mapping", "stiffness_scale", "damping_ratio_scale")})
         if agent is None:
             self.agent = make_agent(kind, self.action_dim, p("checkpoint", ""), **options)
             self.kind = kind

@@ -40,7 +40,7 @@ DEFAULTS = {"logdir": "", "steps": 10_000, "preset": "debug", "mode": "adaptive"
 # and two that every Jazzy node declares
 ACTING = {"use_sim_time", "start_type_description_service", "cameras", "depth_range", "control_rate_hz",
           "exact_ticks", "joint_names", "base_frame", "translation_scale", "rotation_scale", "kp_min", "kp_max",
-          "zeta_min", "zeta_max"}
+          "zeta_min", "zeta_max", "gain_mapping", "stiffness_scale", "damping_ratio_scale"}
 
 
 def read_parameters() -> tuple[dict, dict]:
