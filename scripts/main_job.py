@@ -55,7 +55,8 @@ def watch_progress(duration: float, stop: threading.Event, final: dict) -> None:
 
     def on_metrics(msg):
         if msg.episode_done:
-            final.update(volume=msg.excavated_volume, dust=msg.dust_cumulative, jerk=msg.jerk_mean_squared,
+            final.update(volume=msg.excavated_volume, dust=msg.dust, dust_paper=msg.dust_paper,
+                         volume_hard=msg.excavated_volume_hard, jerk=msg.jerk_mean_squared,
                          lifted=msg.particles_lifted, stabilized=msg.particles_stabilized,
                          particles=msg.particle_count)
 
@@ -172,7 +173,8 @@ def write_metrics(path: Path, final: dict, wall: float, duration: float, args) -
     record = {"date": datetime.datetime.now().isoformat(timespec="seconds"), "commit": commit,
               "config": str(args.config), "set": args.set, "episode_s": duration, "wall_s": round(wall, 1),
               "excavated_volume_l": final["volume"], "stabilized_particles": final["stabilized"],
-              "particles": final["particles"], "dust": final["dust"], "jerk_mean_squared": final["jerk"],
+              "particles": final["particles"], "dust": final["dust"], "dust_paper": final["dust_paper"],
+              "excavated_volume_hard_l": final["volume_hard"], "jerk_mean_squared": final["jerk"],
               "cpu": platform.processor() or platform.machine(), "cpu_avx512": "avx512f" in flags}
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
@@ -223,9 +225,11 @@ def main() -> int:
         return rc
     print(f"[main] episode finished in {wall:.1f} s wall time")
     if final:
-        print(f"[main] excavated volume: {final['volume']:.4f} L ({final['stabilized']} of {final['particles']} "
-              f"particles lifted and at rest)\n[main] dust (cumulative fraction faster than 0.02 m/s): "
-              f"{final['dust']:.4f}\n[main] motion jerk (mean squared, rad^2/s^6): {final['jerk']:.1f}")
+        print(f"[main] excavated volume (SRB's soft count): {final['volume']:.4f} L (hard cut: "
+              f"{final['volume_hard']:.4f} L, {final['stabilized']} of {final['particles']} particles lifted and at "
+              f"rest)\n[main] dust (fraction faster than 0.01 m/s on the 2 s cache, summed over control steps): "
+              f"{final['dust']:.3f} (the paper's 0.02 m/s at every step: {final['dust_paper']:.3f})\n"
+              f"[main] motion jerk (mean squared, rad^2/s^6): {final['jerk']:.1f}")
         write_metrics(out / "metrics.json", final, wall, duration, args)
     else:
         print("[main] warning: no final metrics message was received", file=sys.stderr)

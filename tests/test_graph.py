@@ -130,6 +130,36 @@ def test_bag_is_readable_by_an_independent_reader(recorded_run):
     assert counts == ours
 
 
+def test_metrics_recomputed_from_the_bag_equal_the_live_ones(tmp_path, shared_cache):
+    """Two 2.5 s episodes (the scripted tool reaches the pile), a cloud at every control tick: the
+    joint states and clouds, fed to the task's own accumulator, give the metrics the simulator
+    published, exactly (the same float32 particles, the same float64 joint velocities). The first
+    episode's jerk is NaN: its last state is not published (the next episode's first comes instead)."""
+    from regolith_bringup.metrics import live, read_episodes, recompute
+
+    env = dict(os.environ, ROS_DOMAIN_ID="93", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    bag = tmp_path / "bag"
+    run_graph(env, shared_cache, bag, "--set", "simulator.episode_duration=2.5", "--set", "simulator.episodes=2",
+              "--set", "simulator.pointcloud_rate=50.0")
+    episodes = read_episodes(bag)
+    assert len(episodes) == 2
+    first, last = (recompute(ep) for ep in episodes)
+    published = [live(ep) for ep in episodes]
+    assert published[1]["dust"] > 0.0 and published[1]["dust_paper"] > 0.0  # the tool stirred the pile
+    for key in ("episode_id", "particles_lifted", "particles_stabilized", "excavated_volume", "excavated_volume_hard",
+                "dust", "dust_paper", "jerk_mean_squared"):
+        assert last[key] == published[1][key], key
+        if key != "jerk_mean_squared":
+            assert first[key] == published[0][key], key
+    assert np.isnan(first["jerk_mean_squared"]) and published[0]["jerk_mean_squared"] > 0.0
+    # with only the clouds the simulator always sends (start, cache refreshes, end): dust_paper unknown
+    ep = episodes[1]
+    kept = {ep["start_ns"] + dt for dt in (0, 20_000_000, 2_020_000_000)} | {max(ep["clouds"])}  # end
+    partial = recompute(dict(ep, clouds={t: c for t, c in ep["clouds"].items() if t in kept}))
+    assert np.isnan(partial["dust_paper"]) and partial["dust"] == published[1]["dust"]
+    assert partial["excavated_volume"] == published[1]["excavated_volume"]
+
+
 def test_two_lockstep_runs_record_the_same_trajectory(recorded_run, tmp_path, shared_cache):
     env = dict(os.environ, ROS_DOMAIN_ID="92", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag_a, _ = recorded_run

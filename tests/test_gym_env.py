@@ -41,7 +41,7 @@ def test_episode_truncates_and_autoresets_next_step():
         assert reward[0] == pytest.approx(sum(float(info[f"log/{t}"][0]) for t in REWARD_TERMS), rel=1e-5, abs=1e-3)
         assert truncated.tolist() == [k == STEPS - 1]
     metrics = info["episode_metrics"][0]
-    assert {"excavated_volume", "dust_cumulative", "jerk_mean_squared"} <= set(metrics)
+    assert {"excavated_volume", "dust", "dust_paper", "jerk_mean_squared"} <= set(metrics)
     # NEXT_STEP autoreset: the action is ignored, the new episode's first observation comes back
     obs, reward, terminated, truncated, info = env.step(np.ones(env.action_space.shape, np.float32))
     assert info["is_first"].tolist() == [True] and reward.tolist() == [0.0]

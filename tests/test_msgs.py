@@ -59,7 +59,7 @@ def test_constants_and_fixed_sizes():
     JointEffortCommand(name=[f"panda_joint{i}" for i in range(1, 8)], effort=[0.5 * i for i in range(7)],
                        status=JointEffortCommand.STATUS_HOLD_INVALID),
     ExcavationMetrics(episode_id=7, particle_count=20000, particles_lifted=1234, excavated_volume=0.13,
-                      dust_cumulative=0.25),
+                      dust=12.5, dust_paper=10.25),
     RewardTerms(names=["reward/lift", "penalty/dust"], values=[3.5, -1.25], total=2.25),
 ], ids=lambda m: type(m).__name__)
 def test_cdr_round_trip(msg):

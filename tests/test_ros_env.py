@@ -62,7 +62,7 @@ def test_gym_api_through_the_graph_is_deterministic(ros_env, processes, tmp_path
         assert run["truncated_at"] == [STEPS - 1, 2 * STEPS], run
         assert run["firsts_at"] == [STEPS] and run["rewards"][STEPS] == 0.0
         assert run["terms_ok"] and all(abs(r) < 1e6 for r in run["rewards"])
-        assert {"excavated_volume", "dust_cumulative", "jerk_mean_squared"} <= set(run["metrics"])
+        assert {"excavated_volume", "dust", "dust_paper", "jerk_mean_squared"} <= set(run["metrics"])
     assert len(a["first"]) == len(b["first"]) == 23
     # The episode is the same whether the reset came at the graph's start (run a, often during the
     # simulator's start-up wait, or while the auto-started episode's first state waits for its

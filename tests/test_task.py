@@ -13,6 +13,8 @@ from regolith_policy.agents import ScriptedAgent
 from regolith_sim import panda
 from regolith_sim.granular import GranularConfig
 from regolith_sim.simulation import SimConfig
+from regolith_osc_controller.config import ControllerConfig
+from regolith_sim import task as task_mod
 from regolith_sim.task import OBSERVATION_SIZE, REWARD_TERMS, TaskConfig, proprio_observation
 
 
@@ -188,49 +190,148 @@ def test_the_regolith_pushes_back_on_the_arm():
     assert powers[powers > 0].sum() <= 0.05 * np.abs(powers).sum()
 
 
-def test_excavated_volume_counts_resting_particles_in_the_band():
-    env = small_env()
-    env.reset()
-    ep = env.task.episodes[0]
-    n = env.task.sim.granular.n_per_env
-    positions = env.task.sim.granular.env_positions(0).copy()
-    lifted = 37
-    positions[:lifted, 2] = ep.z_ref + 0.5  # in the band's middle
-    velocities = np.zeros((n, 3), np.float32)
-    velocities[:5, 2] = 0.5  # 5 of them moving: lifted, not stabilized
-    env.task.sim.granular.set_env_state(0, positions, velocities)
-    m = env.task.metrics(0)
-    assert m["particles_lifted"] == lifted
-    assert m["particles_stabilized"] == lifted - 5
-    r = env.task.sim_config.granular.radius
-    assert m["excavated_volume"] == pytest.approx((lifted - 5) * 4 / 3 * np.pi * r ** 3 * 1000)
+R = 0.004  # the paper's particle radius (GranularConfig's default)
+D3_L = (2 * R) ** 3 * 1000  # one particle's bounding cube, litres: 5.12e-4
+SPHERE_L = 4 / 3 * np.pi * R ** 3 * 1000
 
 
-def test_dust_and_jerk_metrics_of_a_hand_made_episode():
-    """The metrics' definitions (task.py's docstring) on states set by hand at each control step:
-    dust, the fraction of particles faster than 0.02 m/s at any sampled step so far; jerk, the mean
-    over control steps of the mean over joints of ((qd_t - 2 qd_t-1 + qd_t-2) / dt^2)^2."""
+def particles(*rows):
+    """(positions, velocities) float32 from rows (z, vx, vy, vz); x, y do not matter."""
+    rows = np.array(rows, dtype=float)
+    positions = np.column_stack([np.full(len(rows), 0.5), np.zeros(len(rows)), rows[:, 0]])
+    return positions.astype(np.float32), rows[:, 1:].astype(np.float32)
+
+
+def test_excavated_volume_is_srbs_soft_count_near_the_lift_target():
+    """SRB: particles within 0.4 m of z_ref + 0.5 m, each weighted 1 - tanh(|v| / 0.1), times d^3."""
+    z_ref = -0.1
+    target = z_ref + 0.5
+    positions, velocities = particles(
+        (target, 0.0, 0.0, 0.0),            # at rest on the target: 1
+        (target + 0.39, 0.1, 0.0, 0.0),     # inside, |v| = 0.1: 1 - tanh(1) = 0.2384
+        (target - 0.3, 0.03, 0.04, 0.0),    # inside, |v| = 0.05: 1 - tanh(0.5) = 0.5379
+        (target - 0.38, 0.0, 0.0, 0.0),     # inside 0.4 (outside the reward band's 0.35): 1
+        (target + 0.41, 0.0, 0.0, 0.0),     # outside: 0
+        (z_ref - 0.5, 0.0, 0.0, 0.0),       # the target's mirror below the pile top: 0
+    )
+    expected = (1.0 + (1 - np.tanh(1.0)) + (1 - np.tanh(0.5)) + 1.0) * D3_L
+    assert expected == pytest.approx(2.776289 * 5.12e-4, rel=1e-6)  # the hand sum
+    assert task_mod.excavated_volume(positions, velocities, z_ref, TaskConfig(), R) == pytest.approx(expected,
+                                                                                                     rel=1e-6)
+
+
+def test_excavated_volume_hard_counts_resting_particles_in_the_band():
+    """The variant: inside z_ref + (0.15, 0.85) and slower than 0.01 m/s, times 4/3 pi r^3."""
+    z_ref = 0.2
+    positions, velocities = particles(
+        (z_ref + 0.2, 0.0, 0.0, 0.0),       # lifted and at rest: counts
+        (z_ref + 0.84, 0.009, 0.0, 0.0),    # near the top, slow: counts
+        (z_ref + 0.5, 0.0, 0.011, 0.0),     # lifted, moving: lifted only
+        (z_ref + 0.1, 0.0, 0.0, 0.0),       # under the band
+        (z_ref - 0.5, 0.0, 0.0, 0.0),       # the band's mirror below the top
+    )
+    config = TaskConfig()
+    assert task_mod.band_counts(positions, velocities, z_ref, config) == (3, 2)
+    assert task_mod.excavated_volume_hard(positions, velocities, z_ref, config, R) == pytest.approx(2 * SPHERE_L)
+
+
+def test_fast_fraction_counts_the_particles_faster_than_the_threshold():
+    _, v = particles((0, 0.011, 0, 0), (0, 0.006, 0.0079, 0), (0, 0.0, 0.0, -0.03), (0, 0.0, 0.0, 0.0))
+    assert task_mod.fast_fraction(v, 0.01) == 0.5  # 0.011 and 0.03; |(0.006, 0.0079)| = 0.00992 is not
+    assert task_mod.fast_fraction(v, 0.005) == 0.75
+    assert task_mod.fast_fraction(v, 0.02) == 0.25
+
+
+def test_episode_metrics_dust_on_the_particle_cache_and_jerk():
+    """dust (SRB): the cached fraction faster than 0.01 m/s, refreshed every particle_term_interval,
+    added at every control step; dust_paper: the fraction faster than 0.02 m/s given each step, added
+    up; jerk: mean over steps of mean_j ((qd_t - 2 qd_t-1 + qd_t-2) / dt^2)^2."""
+    dt = 0.02
+    config = TaskConfig(particle_term_interval=0.06)  # every 3 control steps: steps 1, 4 and 7
+    m = task_mod.EpisodeMetrics(config, z_ref=0.0, radius=R, dt=dt)
+    slow, over = (0, 0.009, 0, 0), (0, 0.0, 0.015, 0)  # under and over SRB's 0.01 (both under 0.02)
+    samples = {1: [over, slow, slow, slow], 4: [over, over, over, slow], 7: [slow] * 4}
+    qds = [np.full(7, 0.01 * k) ** 2 for k in range(7)]
+    paper = [0.5, 0.0, 0.25, 0.0, 0.0, 1.0, 0.0]
+    due = []
+    for step in range(1, 8):
+        due.append(m.sample_due())
+        v = particles(*samples[step])[1] if step in samples else None
+        m.control_step(qds[step - 1], v, paper[step - 1])
+    assert due == [True, False, False, True, False, False, True]
+    positions, velocities = particles((0, 0, 0, 0))
+    values = m.values(positions, velocities)
+    assert values["dust"] == pytest.approx(3 * 0.25 + 3 * 0.75 + 1 * 0.0)  # 3.0
+    assert values["dust_paper"] == pytest.approx(1.75)
+    jerks = [(qds[k] - 2 * qds[k - 1] + qds[k - 2]) / dt ** 2 for k in range(2, 7)]
+    assert values["jerk_mean_squared"] == pytest.approx(np.mean([np.mean(j ** 2) for j in jerks]), rel=1e-12)
+    assert values["jerk_mean_squared"] == pytest.approx(0.25, rel=1e-9)  # by hand: (2e-4 / 0.02^2)^2 on every joint
+    with pytest.raises(ValueError, match="refreshes the particle cache"):
+        task_mod.EpisodeMetrics(config, 0.0, R, dt).control_step(np.zeros(7))  # step 1 without its sample
+    unknown = task_mod.EpisodeMetrics(config, 0.0, R, dt)
+    unknown.control_step(np.zeros(7), velocities)  # no paper-threshold fraction: dust_paper unknown
+    assert np.isnan(unknown.values(positions, velocities)["dust_paper"])
+
+
+def test_task_metrics_of_a_hand_made_episode():
+    """The task feeds EpisodeMetrics: states set by hand at each control step, then the metrics."""
     env = small_env()
     env.reset()
     task, arm, solver = env.task, env.task.sim.arms[0], env.task.sim.granular
+    ep = task.episodes[0]
     n = solver.n_per_env
     positions = solver.env_positions(0).copy()
     q = arm.q
     qds = [np.zeros(7), np.full(7, 0.01), np.array([0.03, 0.0, 0.0, 0.0, 0.0, 0.0, -0.02]), np.full(7, 0.05)]
-    fast = [[0, 1, 2], [2, 3], [], [10]]  # particles at 0.03 m/s (just over the threshold) per step
-    for qd, ids in zip(qds, fast):
+    mid = [[5, 6], [], [], []]  # 0.015 m/s: dust for SRB (0.01), not for the paper (0.02)
+    fast = [[0, 1, 2], [2, 3], [], [10]]  # 0.03 m/s: dust for both
+    for qd, m_ids, f_ids in zip(qds, mid, fast):
         velocities = np.zeros((n, 3), np.float32)
-        velocities[:, 0] = 0.019  # just under: not dust
-        velocities[ids, 0] = 0.03
+        velocities[:, 0] = 0.009  # under both thresholds
+        velocities[m_ids, 0] = 0.015
+        velocities[f_ids, 0] = 0.03
         solver.set_env_state(0, positions, velocities)
         arm.reset(q, qd)
         task.after_control_step(0, None)
+    lifted = 37
+    final = positions.copy()
+    final[:lifted, 2] = ep.z_ref + 0.5  # on the lift target (the reward band's middle)
+    velocities = np.zeros((n, 3), np.float32)
+    velocities[:5, 2] = 0.5  # 5 of them moving: weighted 1 - tanh(5), not stabilized
+    solver.set_env_state(0, final, velocities)
     m = task.metrics(0)
-    assert m["dust_cumulative"] == pytest.approx(5 / n)  # 0, 1, 2, 3 and 10
+    assert m["dust"] == pytest.approx(4 * 5 / n)  # the first step's sample, cached for all four (2 s)
+    assert m["dust_paper"] == pytest.approx((3 + 2 + 0 + 1) / n)
+    assert m["dust_ever"] == pytest.approx(5 / n)  # 0, 1, 2, 3 and 10
     assert m["dust_fraction"] == pytest.approx(1 / n)
     dt = 1.0 / task.config.control_rate_hz
     jerks = [(qds[k] - 2 * qds[k - 1] + qds[k - 2]) / dt ** 2 for k in (2, 3)]
     assert m["jerk_mean_squared"] == pytest.approx(np.mean([np.mean(j ** 2) for j in jerks]), rel=1e-9)
+    assert m["particles_lifted"] == lifted and m["particles_stabilized"] == lifted - 5
+    assert m["excavated_volume"] == pytest.approx((32 + 5 * (1 - np.tanh(5.0))) * D3_L, rel=1e-6)
+    assert m["excavated_volume_hard"] == pytest.approx(32 * SPHERE_L)
+    assert ep.z_ref == float(np.percentile(positions[:, 2], 95))  # the pile's top at the start
+
+
+def test_the_observed_tool_point_is_the_same_for_every_tool():
+    """The policy sees (and the controller moves) the flange plus 0.1 m along its axis, whatever the
+    tool: two tools at the same joint state give the same observation, so it tells nothing of them."""
+    observations = []
+    for tool in ("specialist", "toothed_bucket"):
+        env = small_env(tool=tool)
+        env.reset()
+        arm = env.task.sim.arms[0]
+        arm.reset(panda.Q_DEFAULT)
+        p, R = arm.flange_pose()
+        tcp, R_obs = env.task.tool_pose(0)
+        np.testing.assert_allclose(tcp, p + R @ np.array([0.0, 0.0, 0.1]), atol=1e-12)
+        np.testing.assert_allclose(env.controllers[0].config.tcp_offset, [0.0, 0.0, 0.1])
+        observations.append(env.task.observation(0))
+        assert not np.allclose(env.task.episodes[0].tool.tool_center_point, [0.0, 0.0, 0.1])
+    np.testing.assert_allclose(observations[0][:7], observations[1][:7])
+    np.testing.assert_allclose(observations[0][14:], observations[1][14:], atol=1e-6)  # tool point and 6D rotation
+    with pytest.raises(ValueError, match="observed tool point"):
+        ExcavationEnv(EnvConfig(controller=ControllerConfig(tcp_offset=(0.0, 0.0, 0.2))))
 
 
 def test_episode_truncates_and_resets_itself():

@@ -44,7 +44,7 @@ import time
 import numpy as np
 
 from regolith_policy.env import action_space, depth_key, observation_space
-from regolith_sim.task import REWARD_TERMS
+from regolith_sim.task import METRIC_NAMES, REWARD_TERMS
 
 
 class GraphTimeout(RuntimeError):
@@ -164,9 +164,7 @@ class RosExcavationEnv:
             return
         t = self._stamp_to_ns(msg.header.stamp)
         with self._lock:
-            self._done[t] = {"episode_id": msg.episode_id, "excavated_volume": msg.excavated_volume,
-                             "particles_lifted": msg.particles_lifted, "dust_cumulative": msg.dust_cumulative,
-                             "jerk_mean_squared": msg.jerk_mean_squared}
+            self._done[t] = {"episode_id": msg.episode_id, **{key: getattr(msg, key) for key in METRIC_NAMES}}
             self._lock.notify_all()
 
     # --------------------------------------------------------------------------- the API

@@ -7,8 +7,8 @@ episode) and computes what the policy sees and how well it does; the physics liv
 Definitions (reward terms as in the paper's reference implementation, weights configurable):
 - z_ref: 95th percentile of the particle heights at the episode start (the settled pile's top).
 - band: heights z_ref + [band_low, band_high] (default 0.15 .. 0.85 m): where lifted regolith counts.
-- reward/approach  = 16 (1 - tanh(d / 0.2)), d = distance of the tool centre point to the pile top
-  centre (x, y of the pile's centre of mass at start, z_ref).
+- reward/approach  = 16 (1 - tanh(d / 0.2)), d = distance of the tool point (panda.TOOL_POINT) to the
+  pile top centre (x, y of the pile's centre of mass at start, z_ref).
 - reward/top_down  = 1 (1 - tanh((1 - z_flange . down) / 0.15)): 1 when the tool points straight down.
 - reward/lift      = 16384 mean_i [1 - tanh(max(0, |z_i - z_ref - c| - w) / 0.025)], c, w the band's
   centre and half width.
@@ -21,14 +21,31 @@ The particle terms (lift, stabilize, dust) are computed every `particle_term_int
 (default 2 s, as in the paper: reading 100k particles per step is costly) and the cached values are
 returned in between.
 
-Metrics (the paper's Table 1):
-- excavated volume [L]: particles inside the band and slower than `stable_speed` at the episode's end,
-  times one particle's volume (4/3 pi r^3).
-- dust: the fraction of particles that were faster than `dust_speed` (0.02 m/s) at any sampled instant
-  of the episode so far (cumulative), sampled every control step; `dust_fraction` is the same at the
-  current instant. Counted on the particles' device (GranularSolver.count_fast), by particle.
-- jerk: the time average over control steps of the mean over joints of the squared joint jerk,
-  jerk = (qd_t - 2 qd_{t-1} + qd_{t-2}) / dt^2 at the control rate (rad/s^3).
+Metrics (the paper's Table 1; defaults as the paper's reference implementation, SRB, computes them,
+variants by name; pure functions below, accumulated by EpisodeMetrics, which the bag reader
+regolith_bringup.metrics replays on a recording):
+- excavated_volume [L] (SRB): at the episode's end, the particles within volume_half_width (0.4 m) of
+  the lift target z_ref + volume_target_height (0.5 m), each weighted by 1 - tanh(|v| / 0.1 m/s),
+  times one particle's bounding cube d^3 (d = 2 r).
+- excavated_volume_hard [L] (the earlier hard cut): particles inside the reward band and slower than
+  stable_speed (0.01 m/s) at the episode's end, times 4/3 pi r^3.
+- dust (SRB): the fraction of particles faster than dust_speed (0.01 m/s) on the particle cache (read
+  every particle_term_interval, 2 s), added up at every control step of the episode.
+- dust_paper (the paper's text, "the cumulative fraction of particles exceeding 0.02 m/s throughout
+  the episode"): read as the fraction faster than paper_dust_speed (0.02 m/s) at each control step,
+  added up over the episode's control steps (a time integral in control steps). It does not saturate:
+  a particle adds only while it moves, so a still pile adds ~0 and a pile stirred for twice as long
+  adds twice as much (at most 1 a step). The earlier reading, the fraction of particles that were
+  ever that fast, is kept as the diagnostic dust_ever: a dig sets nearly the whole pile moving at some
+  instant (the main job's 3000-particle pile: 0.99), so it is ~1 for any agent that digs at all.
+  dust_fraction is that fraction at the current control step.
+- jerk_mean_squared: the time average over control steps of the mean over joints of the squared joint
+  jerk, jerk = (qd_t - 2 qd_{t-1} + qd_{t-2}) / dt^2 at the control rate (rad^2/s^6).
+Table 1 divides dust and jerk by the ik agent's mean on the same tools, seeds and episodes; that
+normalization is the evaluation's (regolith_policy.evaluation), not the task's.
+
+The observed and rewarded tool point is panda.TOOL_POINT on the flange, the same for every tool: the
+policy cannot read the tool's geometry off its joint positions (the paper withholds it).
 """
 
 from __future__ import annotations
@@ -44,10 +61,11 @@ import numpy as np
 from regolith_sim import panda
 from regolith_sim.granular import TerrainGrid, ToolGeometry
 from regolith_sim.pile import PileConfig, cache_dir, settled_pile
-from regolith_sim.procedural import Terrain, Tool, flat_terrain, terrain_from_seed, tool_by_name, tool_from_seed
+from regolith_sim.procedural import (TRAINING_SEEDS, Terrain, Tool, flat_terrain, terrain_from_seed, tool_by_name,
+                                     tool_from_seed)
 from regolith_sim.simulation import EnvTool, ExcavationSim, SimConfig
 
-TRAINING_TOOL_SEEDS = 2 ** 31  # tools of the training distribution: tool_from_seed(0 .. 2^31 - 1)
+TRAINING_TOOL_SEEDS = TRAINING_SEEDS.stop  # tools of the training distribution: tool_from_seed(0 .. stop - 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,9 +103,13 @@ class TaskConfig:
     weights: tuple = (("reward/approach", 16.0), ("reward/top_down", 1.0), ("reward/lift", 16384.0),
                       ("reward/stabilize", 65536.0), ("penalty/dust", 8192.0), ("penalty/action_rate", 0.5),
                       ("penalty/torque", 2.5e-5), ("penalty/joint_acc", 5e-4))
-    # metrics
-    dust_speed: float = 0.02  # m/s
-    stable_speed: float = 0.01  # m/s
+    # metrics (module docstring)
+    volume_target_height: float = 0.5  # m above z_ref: SRB's lift target (the reward band's centre)
+    volume_half_width: float = 0.4  # m either side of the target
+    volume_speed_scale: float = 0.1  # m/s: a particle counts 1 - tanh(|v| / scale)
+    dust_speed: float = 0.01  # m/s: SRB's threshold (dust)
+    paper_dust_speed: float = 0.02  # m/s: the paper's text (dust_paper, dust_fraction, dust_ever)
+    stable_speed: float = 0.01  # m/s: excavated_volume_hard
 
 
 REWARD_TERMS = ("reward/approach", "reward/top_down", "reward/lift", "reward/stabilize", "penalty/dust",
@@ -113,6 +135,116 @@ def proprio_observation(q: np.ndarray, tau: np.ndarray, tcp: np.ndarray, R: np.n
     No privileged information (tool geometry, material). The same function serves the in-process
     environment and the policy node (from joint_states and ee_pose)."""
     return np.concatenate([panda.normalize_joint_positions(q), tau, tcp, rotation_6d(R)]).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------- metrics
+# The paper's three and their variants, by name (the msg, CSV and summary fields); see the docstring.
+PAPER_METRICS = ("excavated_volume", "dust", "jerk_mean_squared")
+METRIC_VARIANTS = ("excavated_volume_hard", "dust_paper")
+# everything ExcavationTask.metrics reports of an episode (= regolith_msgs/ExcavationMetrics' fields)
+METRIC_NAMES = ("particles_lifted", "particles_stabilized", "excavated_volume", "excavated_volume_hard", "dust",
+                "dust_paper", "dust_fraction", "dust_ever", "jerk_mean_squared")
+
+
+def speeds(velocities: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.asarray(velocities).reshape(-1, 3), axis=1)
+
+
+def excavated_volume(positions: np.ndarray, velocities: np.ndarray, z_ref: float, config: TaskConfig,
+                     radius: float) -> float:
+    """SRB's excavated volume [L]: particles within volume_half_width of the lift target, each
+    weighted 1 - tanh(|v| / volume_speed_scale), times d^3 per particle."""
+    off = np.abs(np.asarray(positions).reshape(-1, 3)[:, 2] - (z_ref + config.volume_target_height))
+    weight = np.where(off < config.volume_half_width, 1.0 - np.tanh(speeds(velocities) / config.volume_speed_scale),
+                      0.0)
+    return float(weight.sum()) * (2.0 * radius) ** 3 * 1000.0
+
+
+def band_counts(positions: np.ndarray, velocities: np.ndarray, z_ref: float, config: TaskConfig) -> tuple[int, int]:
+    """Particles inside the reward band (lifted) and those of them slower than stable_speed (stabilized)."""
+    z = np.asarray(positions).reshape(-1, 3)[:, 2]
+    in_band = (z > z_ref + config.band_low) & (z < z_ref + config.band_high)
+    return int(in_band.sum()), int((in_band & (speeds(velocities) < config.stable_speed)).sum())
+
+
+def excavated_volume_hard(positions: np.ndarray, velocities: np.ndarray, z_ref: float, config: TaskConfig,
+                          radius: float) -> float:
+    """The hard-cut variant [L]: stabilized particles (band_counts) times 4/3 pi r^3."""
+    return band_counts(positions, velocities, z_ref, config)[1] * 4.0 / 3.0 * np.pi * radius ** 3 * 1000.0
+
+
+def fast_fraction(velocities: np.ndarray, speed: float) -> float:
+    """The fraction of particles faster than `speed`. Compared as |v|^2 > speed^2 in float32, as the
+    solver's count_fast does on the device, so that a recording gives the live count."""
+    v = np.asarray(velocities, dtype=np.float32).reshape(-1, 3)
+    return float(np.count_nonzero(np.einsum("ij,ij->i", v, v) > np.float32(float(speed) ** 2))) / max(len(v), 1)
+
+
+def particle_sample_due(step: int, last_sample_step: int | None, dt: float, interval: float) -> bool:
+    """Whether control step `step` (1, 2, ...) reads the particles: the first step, then once
+    `interval` s of control steps have passed since the last read (the paper's 2 s cache)."""
+    return last_sample_step is None or (step - last_sample_step) * dt >= interval - 1e-9
+
+
+class EpisodeMetrics:
+    """One episode's metrics, fed once per control step. The task feeds it live; the bag reader feeds
+    it the recorded joint states and clouds, so the two give the same numbers by construction."""
+
+    def __init__(self, config: TaskConfig, z_ref: float, radius: float, dt: float):
+        self.config, self.z_ref, self.radius, self.dt = config, float(z_ref), float(radius), float(dt)
+        self.steps = 0
+        self.last_sample_step: int | None = None
+        self.dust = 0.0
+        self.dust_paper = 0.0
+        self.dust_paper_complete = True  # False once a step came without its paper-threshold fraction
+        self._cached_fraction = 0.0
+        self._qd: list[np.ndarray] = []
+        self.jerk_sum = 0.0
+        self.jerk_count = 0
+        self.jerk_complete = True  # False once a step came without its joint velocities
+
+    def sample_due(self) -> bool:
+        """Whether the coming control step must pass the particles' velocities (the cache's refresh)."""
+        return particle_sample_due(self.steps + 1, self.last_sample_step, self.dt,
+                                   self.config.particle_term_interval)
+
+    def control_step(self, qd: np.ndarray | None, velocities: np.ndarray | None = None,
+                     paper_fraction: float | None = None) -> None:
+        """qd: joint velocities at the step's end (None: unknown, and so is the jerk); velocities: the
+        particles', on cache refreshes (sample_due); paper_fraction: the fraction faster than
+        paper_dust_speed now (None: unknown, and so is dust_paper)."""
+        if self.sample_due():
+            if velocities is None:
+                raise ValueError(f"control step {self.steps + 1} refreshes the particle cache: pass the velocities")
+            self._cached_fraction = fast_fraction(velocities, self.config.dust_speed)
+            self.last_sample_step = self.steps + 1
+        self.steps += 1
+        self.dust += self._cached_fraction
+        if paper_fraction is None:
+            self.dust_paper_complete = False
+        else:
+            self.dust_paper += float(paper_fraction)
+        if qd is None:
+            self.jerk_complete = False
+            return
+        self._qd = (self._qd + [np.array(qd, dtype=np.float64)])[-3:]
+        if len(self._qd) == 3:
+            jerk = (self._qd[2] - 2.0 * self._qd[1] + self._qd[0]) / self.dt ** 2
+            self.jerk_sum += float(np.mean(jerk ** 2))
+            self.jerk_count += 1
+
+    def values(self, positions: np.ndarray, velocities: np.ndarray) -> dict[str, float]:
+        """The metrics with the particles' final state (the episode's end, or now)."""
+        lifted, stabilized = band_counts(positions, velocities, self.z_ref, self.config)
+        return {
+            "particles_lifted": lifted, "particles_stabilized": stabilized,
+            "excavated_volume": excavated_volume(positions, velocities, self.z_ref, self.config, self.radius),
+            "excavated_volume_hard": excavated_volume_hard(positions, velocities, self.z_ref, self.config,
+                                                           self.radius),
+            "dust": self.dust,
+            "dust_paper": self.dust_paper if self.dust_paper_complete else float("nan"),
+            "jerk_mean_squared": self.jerk_sum / max(self.jerk_count, 1) if self.jerk_complete else float("nan"),
+        }
 
 
 def terrain_grid(terrain: Terrain) -> TerrainGrid:
@@ -161,12 +293,9 @@ class Episode:
     pile_center: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     steps: int = 0
     particle_terms: dict = dataclasses.field(default_factory=dict)
-    particle_terms_time: float = -np.inf
-    dust_now: float = 0.0  # fraction of the particles faster than dust_speed at the last control step
-    dust_cumulative: float = 0.0  # fraction ever faster than dust_speed (the solver's count_fast)
-    jerk_sum: float = 0.0
-    jerk_count: int = 0
-    qd_history: list = dataclasses.field(default_factory=list)
+    metrics: EpisodeMetrics | None = None
+    dust_now: float = 0.0  # fraction of the particles faster than paper_dust_speed at the last control step
+    dust_ever: float = 0.0  # fraction ever faster than it this episode (the solver's count_fast)
     prev_action: np.ndarray | None = None
 
 
@@ -189,8 +318,6 @@ class ExcavationTask:
         self.sim = ExcavationSim(sim_config, [terrain_grid(first)] * E, [None] * E)
         self.episodes = [Episode() for _ in range(E)]
         self._episode_counter = 0
-        r = sim_config.granular.radius
-        self.particle_volume_l = 4.0 / 3.0 * np.pi * r ** 3 * 1000.0
 
     @property
     def num_envs(self) -> int:
@@ -222,6 +349,7 @@ class ExcavationTask:
 
     def reset(self, env: int, seed: int | None = None, tool: str = "", terrain: str = "") -> dict:
         """Start a new episode in one environment; every random draw comes from `seed`."""
+        env = int(env)  # a numpy index would slice the solver's Warp arrays into unreadable views
         if seed is None or seed < 0:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
         rng = np.random.default_rng(seed)
@@ -266,8 +394,12 @@ class ExcavationTask:
         ep.start_time = arm.time
         ep.next_gravity_time = ep.start_time + rng.uniform(*cfg.gravity_interval)
 
-        ep.z_ref = float(np.percentile(positions[:, 2], 95))
-        ep.pile_center = np.array([*positions[:, :2].mean(axis=0), ep.z_ref])
+        # from the solver's float32 copy, which the simulator node's first cloud of the episode holds:
+        # metrics recomputed from a recording then match to the bit
+        start = self.sim.granular.env_positions(env)
+        ep.z_ref = float(np.percentile(start[:, 2], 95))
+        ep.pile_center = np.array([*start[:, :2].mean(axis=0), ep.z_ref])
+        ep.metrics = EpisodeMetrics(cfg, ep.z_ref, self.sim_config.granular.radius, self.dt_control)
         self.sim.granular.clear_fast(env)
         self.episodes[env] = ep
         return {"episode_id": ep.episode_id, "seed": seed, "tool": mounted.name,
@@ -291,11 +423,10 @@ class ExcavationTask:
 
     # ------------------------------------------------------------------------------ observations
     def tool_pose(self, env: int) -> tuple[np.ndarray, np.ndarray]:
-        """World position of the tool centre point and the flange rotation matrix."""
+        """World position of the tool point (panda.TOOL_POINT: the same on every tool, so that it tells
+        nothing of the tool's geometry) and the flange rotation matrix."""
         p, R = self.sim.arms[env].flange_pose()
-        tool = self.episodes[env].tool
-        tcp = p if tool is None else p + R @ np.asarray(tool.tool_center_point)
-        return tcp, R
+        return p + R @ panda.TOOL_POINT, R
 
     def observation(self, env: int) -> np.ndarray:
         arm = self.sim.arms[env]
@@ -313,10 +444,10 @@ class ExcavationTask:
         envs = [int(e) for e in envs]
         if len(actions) != len(envs):
             raise ValueError(f"need one action (or None) per environment: {len(envs)} envs, {len(actions)} actions")
-        fast_now, fast_ever = self.sim.granular.count_fast(envs, self.config.dust_speed)
+        fast_now, fast_ever = self.sim.granular.count_fast(envs, self.config.paper_dust_speed)
         n = self.sim.granular.n_per_env
         for env, now, ever in zip(envs, fast_now, fast_ever):
-            self.episodes[env].dust_now, self.episodes[env].dust_cumulative = now / n, ever / n
+            self.episodes[env].dust_now, self.episodes[env].dust_ever = float(now) / n, float(ever) / n
         return [self._control_step_terms(env, action) for env, action in zip(envs, actions)]
 
     def _control_step_terms(self, env: int, action: np.ndarray | None) -> dict[str, float]:
@@ -332,11 +463,10 @@ class ExcavationTask:
         pointing_down = -float(R[2, 2])  # the flange's z axis . (0, 0, -1)
         terms["reward/top_down"] = w["reward/top_down"] * (1.0 - np.tanh((1.0 - pointing_down) / 0.15))
 
-        t = self.episode_time(env)
-        if t - ep.particle_terms_time >= cfg.particle_term_interval - 1e-9:
+        velocities = None
+        if ep.metrics.sample_due():  # the 2 s particle cache: reward terms and the dust metric read it
             positions, velocities = self._particles(env)
             ep.particle_terms = self._particle_terms(ep, positions, velocities)
-            ep.particle_terms_time = t
         terms.update(ep.particle_terms)
 
         if action is not None:
@@ -348,12 +478,8 @@ class ExcavationTask:
         terms["penalty/torque"] = max(-w["penalty/torque"] * float(np.sum(arm.tau_measured ** 2)), -4.0)
         terms["penalty/joint_acc"] = max(-w["penalty/joint_acc"] * float(np.sum(arm.qdd ** 2)), -4.0)
 
-        # metrics bookkeeping at the control rate (the dust counted by after_control_steps)
-        ep.qd_history = (ep.qd_history + [arm.qd.copy()])[-3:]
-        if len(ep.qd_history) == 3:
-            jerk = (ep.qd_history[2] - 2 * ep.qd_history[1] + ep.qd_history[0]) / self.dt_control ** 2
-            ep.jerk_sum += float(np.mean(jerk ** 2))
-            ep.jerk_count += 1
+        # metrics at the control rate (dust_now counted on the device by after_control_steps)
+        ep.metrics.control_step(arm.qd, velocities, ep.dust_now)
         return {name: float(terms[name]) for name in REWARD_TERMS}
 
     def _particles(self, env: int) -> tuple[np.ndarray, np.ndarray]:
@@ -377,16 +503,11 @@ class ExcavationTask:
 
     # ------------------------------------------------------------------------------ metrics
     def metrics(self, env: int) -> dict[str, float]:
+        """The episode's metrics so far (final at its end; see the module docstring)."""
         ep = self.episodes[env]
+        if ep.metrics is None:
+            raise RuntimeError(f"environment {env} has not started an episode (reset it first)")
         positions, velocities = self._particles(env)
-        center, half = self._band(ep)
-        in_band = np.abs(positions[:, 2] - center) < half
-        stable = in_band & (np.linalg.norm(velocities, axis=1) < self.config.stable_speed)
-        return {
-            "episode_id": ep.episode_id, "episode_time": self.episode_time(env), "particle_count": len(positions),
-            "particles_lifted": int(in_band.sum()), "particles_stabilized": int(stable.sum()),
-            "excavated_volume": float(stable.sum() * self.particle_volume_l),
-            "dust_fraction": ep.dust_now,
-            "dust_cumulative": ep.dust_cumulative,
-            "jerk_mean_squared": ep.jerk_sum / max(ep.jerk_count, 1),
-        }
+        return {"episode_id": ep.episode_id, "episode_time": self.episode_time(env), "particle_count": len(positions),
+                **ep.metrics.values(positions, velocities),
+                "dust_fraction": ep.dust_now, "dust_ever": ep.dust_ever}

@@ -10,42 +10,59 @@ from shape_msgs.msg import Mesh, MeshTriangle
 from regolith_msgs.msg import Heightfield, ToolGeometry
 
 XYZ_FIELDS = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate("xyz")]
+VELOCITY_FIELDS = ("vx", "vy", "vz")  # the simulator's clouds carry each particle's velocity too (metrics)
 
 
 def stamp_to_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def points_to_cloud(points: np.ndarray, stamp, frame_id: str) -> PointCloud2:
-    """(N, 3) float32 positions -> an unorganized PointCloud2 with x, y, z float32 fields."""
-    points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+def points_to_cloud(points: np.ndarray, stamp, frame_id: str, velocities: np.ndarray | None = None) -> PointCloud2:
+    """(N, 3) float32 positions (and optionally velocities) -> an unorganized PointCloud2 with float32
+    fields x, y, z (and vx, vy, vz)."""
+    columns = [np.asarray(points, dtype=np.float32).reshape(-1, 3)]
+    names = list("xyz")
+    if velocities is not None:
+        columns.append(np.asarray(velocities, dtype=np.float32).reshape(-1, 3))
+        names += VELOCITY_FIELDS
+    data = np.ascontiguousarray(np.concatenate(columns, axis=1))
     msg = PointCloud2()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
-    msg.height, msg.width = 1, points.shape[0]
-    msg.fields = XYZ_FIELDS
+    msg.height, msg.width = 1, data.shape[0]
+    msg.fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate(names)]
     msg.is_bigendian = False
-    msg.point_step, msg.row_step = 12, 12 * points.shape[0]
+    msg.point_step, msg.row_step = 4 * len(names), 4 * len(names) * data.shape[0]
     msg.is_dense = True
-    msg.data = points.tobytes()
+    msg.data = data.tobytes()
     return msg
+
+
+def cloud_fields(msg: PointCloud2, names) -> np.ndarray:
+    """(N, len(names)) float32 of a PointCloud2's float32 fields `names` (any layout). Raises ValueError."""
+    offsets = {f.name: f for f in msg.fields}
+    for name in names:
+        if name not in offsets or offsets[name].datatype != PointField.FLOAT32:
+            raise ValueError(f"point cloud lacks a float32 '{name}' field (fields: {list(offsets)})")
+    n = msg.width * msg.height
+    if msg.is_bigendian or msg.point_step < 4 * len(names) or len(msg.data) < n * msg.point_step:
+        raise ValueError(f"point cloud layout inconsistent: {n} points x {msg.point_step} B, {len(msg.data)} B data")
+    raw = np.frombuffer(bytes(msg.data), dtype=np.uint8)[: n * msg.point_step].reshape(n, msg.point_step)
+    out = np.empty((n, len(names)), dtype=np.float32)
+    for k, name in enumerate(names):
+        o = offsets[name].offset
+        out[:, k] = raw[:, o:o + 4].copy().view(np.float32)[:, 0]
+    return out
 
 
 def cloud_to_points(msg: PointCloud2) -> np.ndarray:
     """A PointCloud2 with float32 x, y, z fields (any layout) -> (N, 3) float32. Raises ValueError."""
-    offsets = {f.name: f for f in msg.fields}
-    for name in "xyz":
-        if name not in offsets or offsets[name].datatype != PointField.FLOAT32:
-            raise ValueError(f"point cloud lacks a float32 '{name}' field (fields: {list(offsets)})")
-    n = msg.width * msg.height
-    if msg.is_bigendian or msg.point_step < 12 or len(msg.data) < n * msg.point_step:
-        raise ValueError(f"point cloud layout inconsistent: {n} points x {msg.point_step} B, {len(msg.data)} B data")
-    raw = np.frombuffer(bytes(msg.data), dtype=np.uint8)[: n * msg.point_step].reshape(n, msg.point_step)
-    out = np.empty((n, 3), dtype=np.float32)
-    for k, name in enumerate("xyz"):
-        o = offsets[name].offset
-        out[:, k] = raw[:, o:o + 4].copy().view(np.float32)[:, 0]
-    return out
+    return cloud_fields(msg, "xyz")
+
+
+def cloud_to_velocities(msg: PointCloud2) -> np.ndarray:
+    """The simulator's cloud -> (N, 3) float32 particle velocities. Raises ValueError without them."""
+    return cloud_fields(msg, VELOCITY_FIELDS)
 
 
 def heightfield_msg(origin_xy, cell: float, heights: np.ndarray, stamp, frame_id: str) -> Heightfield:

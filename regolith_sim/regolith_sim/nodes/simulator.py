@@ -3,7 +3,9 @@
 Hardware-like topics: /clock, joint_states (one per 250 Hz physics step, effort = measured joint
 torque), external_joint_torques (with each joint state: effort = the joint torques of the regolith's
 wrench on the tool, which a real Franka estimates), consumes joint_effort_command. Simulation-only:
-regolith/points (PointCloud2), tool/wrench, reward_terms (each 50 Hz control step), regolith/metrics, and the latched geometry
+regolith/points (PointCloud2: x, y, z and vx, vy, vz, every cloud period and at each particle-cache
+refresh and episode end, the states the metrics read), tool/wrench, reward_terms (each 50 Hz control
+step), regolith/metrics, and the latched geometry
 terrain (Heightfield) and tool/geometry (ToolGeometry, also what the controller and renderer use).
 Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md.
 
@@ -42,7 +44,7 @@ from regolith_sim.granular import GranularConfig
 from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
 from regolith_sim.nodes.parameters import declare
 from regolith_sim.simulation import SimConfig
-from regolith_sim.task import REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
+from regolith_sim.task import METRIC_NAMES, REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
 
 STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
@@ -130,6 +132,7 @@ class SimulatorNode(Node):
         self.missed_commands = 0
         self.rejected_commands = 0
         self.steps = 0
+        self._cloud_stamp_ns: int | None = None  # the last cloud's stamp (one cloud per state at most)
         self._started_up = threading.Event()  # run() has waited for the graph (lockstep) and steps
         self._stop = threading.Event()  # run() replaces it with the one main() sets on SIGINT / SIGTERM
 
@@ -246,7 +249,10 @@ class SimulatorNode(Node):
         return t_ns
 
     def publish_cloud(self, stamp) -> None:
-        self.cloud_pub.publish(points_to_cloud(self.task.sim.granular.env_positions(0), stamp, self.frame_id))
+        granular = self.task.sim.granular
+        self.cloud_pub.publish(points_to_cloud(granular.env_positions(0), stamp, self.frame_id,
+                                               velocities=granular.env_velocities(0)))
+        self._cloud_stamp_ns = stamp_to_ns(stamp)
 
     def publish_wrench(self, stamp) -> None:
         w = self.task.sim.last_tool_wrench[0]
@@ -261,10 +267,8 @@ class SimulatorNode(Node):
         m = self.task.metrics(0)
         msg = ExcavationMetrics()
         msg.header.stamp = stamp
-        for key in ("episode_id", "particle_count", "particles_lifted", "particles_stabilized"):
-            setattr(msg, key, int(m[key]))
-        for key in ("episode_time", "excavated_volume", "dust_fraction", "dust_cumulative", "jerk_mean_squared"):
-            setattr(msg, key, float(m[key]))
+        for key in ("episode_id", "particle_count", "episode_time", *METRIC_NAMES):
+            setattr(msg, key, type(getattr(msg, key))(m[key]))
         msg.episode_done = done
         self.metrics_pub.publish(msg)
         return m
@@ -393,6 +397,7 @@ class SimulatorNode(Node):
                                                f"{self.command_timeout} s: no action-rate term for it",
                                                throttle_duration_sec=2.0)
                 action = self._actions.pop(self._control_start_ns, None)
+            sampled = task.episodes[0].metrics.sample_due()  # this step reads the particles (2 s cache)
             terms = task.after_control_step(0, action)
             reward = RewardTerms(names=list(REWARD_TERMS), values=[terms[n] for n in REWARD_TERMS],
                                  total=float(sum(terms.values())), episode_id=self.episode_info["episode_id"])
@@ -400,15 +405,22 @@ class SimulatorNode(Node):
             self.reward_pub.publish(reward)
             self._physics_in_control = 0
             self._control_start_ns = self.now_ns()
+        else:
+            sampled = False
         if episode_t >= self._next_cloud - 1e-9:
             self.publish_cloud(stamp)
             self._next_cloud += self.cloud_period
+        # the states the metrics read go into the cloud too, whatever its rate: the cache refreshes and
+        # the episode's end, so that a recording gives the same metrics (regolith_bringup.metrics)
+        if (sampled or task.truncated(0)) and self._cloud_stamp_ns != stamp_to_ns(stamp):
+            self.publish_cloud(stamp)
         if task.truncated(0):
             metrics = self.publish_metrics(stamp, done=True)
             self.finished_episodes.append(dict(self.episode_info, **metrics))
             self.get_logger().info(
                 f"episode {metrics['episode_id']} done: volume {metrics['excavated_volume']:.4f} L, dust "
-                f"{metrics['dust_cumulative']:.4f}, jerk {metrics['jerk_mean_squared']:.3f}")
+                f"{metrics['dust']:.3f} (paper's reading {metrics['dust_paper']:.3f}), jerk "
+                f"{metrics['jerk_mean_squared']:.3f}")
             if self.episodes_to_run and len(self.finished_episodes) >= self.episodes_to_run:
                 return "done"
             self.start_episode(self._auto_seed(), self.tool_spec, self.terrain_spec)
