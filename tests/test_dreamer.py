@@ -507,6 +507,57 @@ def test_train_step_and_checkpoint_roundtrip(tmp_path):
     assert policy.parameter_counts()['inference'] == agent.parameter_counts()['inference']
 
 
+def test_backprop_actor_gradient_reaches_the_actor_alone():
+    """actor_grad='backprop' (the 2023 agent): the actor's loss is -adv through the imagined
+    rollout; its gradient goes to the actor's parameters only, the world model and critic get
+    exactly the gradient of the other losses, and the actor's gradient does not depend on the
+    log-probabilities (REINFORCE's does)."""
+    torch.manual_seed(0)
+    cfg = tiny_config(**{'loss.actor_grad': 'backprop', 'loss.actent': 0.0})
+    agent = Agent(SPACE, 2, cfg, device='cpu')
+    replay = filled_replay(agent, cfg)
+    for _ in range(3):   # the reward and value heads start at exactly 0: no gradient to pass on
+        agent.train(replay.sample(cfg.run.batch_size))
+    batch = replay.sample(cfg.run.batch_size)
+    data = {k: torch.as_tensor(v) for k, v in batch.items() if k != 'index'}
+    actor = set(agent.net.actor.parameters())
+    others = [p for p in agent.modules.parameters() if p not in actor]
+
+    def grads(which):
+        agent.opt.zero_grad(set_to_none=True)
+        torch.manual_seed(1)
+        state = {k: v.clone() for k, v in agent.retnorm.state_dict().items()}
+        loss, actor_loss, _, _ = agent.loss(data)
+        agent.retnorm.load_state_dict(state)
+        if which in ('loss', 'both'):
+            loss.backward()
+        if which in ('actor', 'both'):
+            actor_loss.backward(inputs=list(agent.net.actor.parameters()))
+        return [None if p.grad is None else p.grad.clone() for p in agent.modules.parameters()]
+
+    only_loss, only_actor, both = grads('loss'), grads('actor'), grads('both')
+    params = list(agent.modules.parameters())
+    for p, g_loss, g_actor, g_both in zip(params, only_loss, only_actor, both):
+        if p in actor:
+            assert g_loss is None or not g_loss.any()          # the total holds no actor term
+            assert g_actor is not None
+            torch.testing.assert_close(g_both, g_actor)
+        else:
+            assert g_actor is None                             # nothing leaks into the model
+            if g_loss is not None:
+                torch.testing.assert_close(g_both, g_loss)
+    assert sum(g.abs().sum() for p, g in zip(params, only_actor) if p in actor) > 0
+    assert any(g is not None and g.any() for p, g in zip(params, only_loss) if p in set(others))
+
+    # REINFORCE's actor gradient is a different estimator of the same objective
+    agent.config.loss.actor_grad = 'reinforce'
+    reinforce = grads('loss')
+    diff = sum((a - b).abs().sum() for p, a, b in zip(params, reinforce, only_actor) if p in actor)
+    assert diff > 0
+    with pytest.raises(ValueError, match='actor_grad'):
+        Agent(SPACE, 2, tiny_config(**{'loss.actor_grad': 'dynamics'}), device='cpu')
+
+
 def test_checkpoint_errors_name_the_file_and_the_mismatch(tmp_path):
     cfg = tiny_config()
     agent = Agent(SPACE, 2, cfg, device='cpu')

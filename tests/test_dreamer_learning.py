@@ -59,13 +59,14 @@ class PointEnv:
         return self._obs(reward, first, last)
 
 
-def test_debug_preset_learns_point_to_target(tmp_path):
+@pytest.mark.parametrize('actor_grad', ['reinforce', 'backprop'])
+def test_debug_preset_learns_point_to_target(tmp_path, actor_grad):
     torch.set_num_threads(1)
     torch.manual_seed(0)
     target = (0.6, 0.6)
     # 25-step episodes: a 20-step horizon (gamma 0.95) instead of 333 lets the critic converge in
     # the few hundred updates a CI minute allows; everything else is the debug preset.
-    cfg = make_config('debug', {'loss.horizon': 20, 'run.seed': 0})
+    cfg = make_config('debug', {'loss.horizon': 20, 'run.seed': 0, 'loss.actor_grad': actor_grad})
     trainer = Trainer(PointEnv(cfg.run.envs, seed=0, target=target), cfg, tmp_path)
     before = evaluate(trainer.agent, PointEnv(8, seed=123, target=target), 16)['mean']
     t0 = time.perf_counter()

@@ -461,6 +461,8 @@ class Agent(Policy):
 
     def __init__(self, obs_space: dict, act_dim: int, config: Config, device=None):
         super().__init__(obs_space, act_dim, config, device, prior=True)
+        if config.loss.actor_grad not in ('reinforce', 'backprop'):
+            raise ValueError(f"loss.actor_grad must be 'reinforce' or 'backprop', not {config.loss.actor_grad!r}")
         m = config.model
         feat = self.net.dyn.feat_dim
         L = config.loss
@@ -512,9 +514,11 @@ class Agent(Policy):
     def _update(self, data: dict, graph: bool = False) -> dict:
         self.opt.zero_grad(set_to_none=True)
         with self.autocast(graph):
-            loss, metrics, latents = self.loss(data)
+            loss, actor_loss, metrics, latents = self.loss(data)
         with phase('update/backward'):
             loss.backward()
+            if actor_loss is not None:   # backprop actor: its gradient reaches the actor alone
+                actor_loss.backward(inputs=list(self.net.actor.parameters()))
         with phase('update/optimizer'):
             metrics.update({f'opt/{k}': v for k, v in self.opt.step().items()})
             with torch.no_grad():  # slow critic: EMA of the critic, once per update
@@ -526,7 +530,8 @@ class Agent(Policy):
         return {'metrics': stacked, **latents}
 
     def loss(self, data: dict):
-        """Total loss, metrics (device tensors) and the refreshed latents for replay."""
+        """Total loss, the backprop actor's loss (None for REINFORCE, whose policy loss is in the
+        total), metrics (device tensors) and the refreshed latents for replay."""
         cfg, L = self.config, self.config.loss
         dyn = self.net.dyn
         if cfg.replay.context:
@@ -563,26 +568,40 @@ class Agent(Policy):
             con_target = (~is_terminal).float() * (1.0 - 1.0 / L.horizon)
             losses['con'] = self.con(feat).loss(con_target)
 
-        # Imagination from all B * T posterior states (no gradient into the world model).
+        # Imagination from all B * T posterior states (no gradient into the world model). The
+        # backprop actor (2023) keeps the rollout's graph: its actions are reparameterized samples
+        # of an actor that sees sg(feat), so the return's gradient reaches the actor through them.
         N, H = B * T, L.imag_length
+        backprop = L.actor_grad == 'backprop'
         start = {'deter': post['deter'].detach().reshape(N, -1),
                  'stoch': post['stoch'].detach().reshape(N, dyn.stoch, dyn.classes)}
-        with phase('update/imagine'), torch.no_grad():
-            traj, actions = dyn.imagine(start, lambda f: self.net.actor(f).sample(), H)
+        with phase('update/imagine'), nullcontext() if backprop else torch.no_grad():
+            traj, actions = dyn.imagine(start, lambda f: self.net.actor(f.detach()).sample(), H)
             img_feat = RSSM.feat(traj['deter'], traj['stoch'])                      # (N, H+1, F)
             img_rew = self.rew(img_feat).pred()                                       # (N, H+1)
-            img_con = self.con(img_feat).prob()
-            slow_val = self.slow_critic(img_feat).pred()
+            img_con = self.con(img_feat).prob().detach()        # discounts carry no gradient
+            with torch.no_grad():
+                slow_val = self.slow_critic(img_feat).pred()
         with phase('update/actor_critic'):
-            critic = self.critic(img_feat)
+            feat_sg = img_feat.detach()
+            critic = self.critic(feat_sg)
             val = critic.pred().detach()
-            ret = lambda_return(torch.zeros_like(img_con), 1.0 - img_con, img_rew, val, 1.0, L.lam)
+            # backprop: the critic's bootstrap values keep their gradient toward the states
+            path_val = self.critic(img_feat).pred() if backprop else val
+            ret = lambda_return(torch.zeros_like(img_con), 1.0 - img_con, img_rew, path_val, 1.0, L.lam)
             weight = torch.cumprod(img_con, 1)                      # (N, H+1) probability to be alive
             scale = self.retnorm.update(ret)
-            adv = (ret - val[:, :-1]) / scale                                                # (N, H)
-            pi = self.net.actor(img_feat[:, :-1])
-            logp, ent = pi.log_prob(actions[:, :-1]), pi.entropy()
-            losses['policy'] = weight[:, :-1] * -(logp * adv.detach() + L.actent * ent)
+            adv = (ret - path_val[:, :-1]) / scale                                           # (N, H)
+            pi = self.net.actor(feat_sg[:, :-1])
+            ent = pi.entropy()
+            actor_loss = None
+            if backprop:
+                actor_loss = (weight[:, :-1] * -(adv + L.actent * ent)).mean() * L.policy
+                losses['policy'] = weight[:, :-1] * -(adv.detach() + L.actent * ent.detach())
+            else:
+                logp = pi.log_prob(actions[:, :-1].detach())
+                losses['policy'] = weight[:, :-1] * -(logp * adv.detach() + L.actent * ent)
+            ret = ret.detach()
             value_dist = TwoHot(critic.logits[:, :-1], critic.bins)
             losses['value'] = weight[:, :-1] * (value_dist.loss(ret)
                                                 + L.slowreg * value_dist.loss(slow_val[:, :-1]))
@@ -599,7 +618,8 @@ class Agent(Policy):
 
         scales = {'dyn': L.dyn, 'rep': L.rep, 'rec': L.rec, 'rew': L.rew, 'con': L.con,
                   'policy': L.policy, 'value': L.value, 'repval': L.repval}
-        loss = sum(scales[k] * v.mean() for k, v in losses.items())
+        # the backprop actor's loss is in `actor_loss`; its entry here is for the metrics only
+        loss = sum(scales[k] * v.mean() for k, v in losses.items() if not (backprop and k == 'policy'))
         metrics.update({f'loss/{k}': v.mean() for k, v in losses.items()})
         metrics.update({
             'loss/total': loss, 'ac/ret': ret.mean(), 'ac/ret_scale': scale, 'ac/adv': adv.mean(),
@@ -609,7 +629,7 @@ class Agent(Policy):
         })
         latents = {'deter': post['deter'].detach().half(),                        # (B, T, D)
                    'stoch': post['stoch'].detach().argmax(-1).to(torch.uint8)}     # (B, T, S)
-        return loss, metrics, latents
+        return loss, actor_loss, metrics, latents
 
     # --- checkpoints -----------------------------------------------------------------------------
 

@@ -65,6 +65,11 @@ class LossConfig:
     imag_length: int = 15
     lam: float = 0.95
     actent: float = 3e-4
+    # Actor gradient for continuous actions: 'reinforce' (current official: -log pi(a) sg(adv)) or
+    # 'backprop' (the 2023 agent behind the published DMC curves: -adv differentiated through the
+    # imagined rollout, reward head and critic into the reparameterized actions; only the actor's
+    # parameters take that gradient).
+    actor_grad: str = 'reinforce'
     slowreg: float = 1.0
     slow_rate: float = 0.02       # slow critic EMA per update
     retnorm_decay: float = 0.99
