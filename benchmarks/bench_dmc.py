@@ -1,18 +1,23 @@
-"""DreamerV3 on a standard benchmark (not a test): a DeepMind Control Suite proprioceptive task from
-dm_control, under the official DreamerV3 protocol (action repeat 2, 1000-frame episodes, the 12M
-model, train ratio 512), scored against the published training returns (shared reference
-dreamerv3.md: cartpole_swingup 840 at 250K env frames, ...).
+"""DreamerV3 on a standard benchmark (not a test): DeepMind Control Suite proprioceptive tasks from
+dm_control, scored like the published DreamerV3 curves (benchmarks/reference/dmc_official_scores.json,
+danijar/dreamerv3 scores/dmc_proprio-dreamerv3.json.gz: 5 seeds a task, training-episode returns over
+env frames). Those runs are of the 2023 agent, so the protocol here is that year's: 4 envs, action
+repeat 2, 1000-frame episodes, train ratio 512 (16 x 64 batches: 0.5 updates per agent step), the score
+the return of each training episode (sampled actions) at the env frame it ended (agent steps x repeat,
+summed over envs, reset steps included). The agent is this project's (current official DreamerV3,
+12M by default); `--set loss.actor_grad=backprop` and other dotted overrides test the 2023 choices.
 
-    pip install dm_control                        # a benchmark dependency only (not in CI)
-    python benchmarks/bench_dmc.py --task cartpole_swingup --minutes 9 --device cuda --out $OUT/dmc
+    python benchmarks/bench_dmc.py --task walker_walk --minutes 9 --device cuda --out $OUT/dmc
+    python benchmarks/bench_dmc.py --tasks walker_walk,cheetah_run --seeds 0,1 --minutes 9 \
+        --device cuda --out $OUT/suite            # one process per task and seed, side by side
     python benchmarks/bench_dmc.py --task cartpole_swingup --frames 6000 --preset debug  # CPU smoke run
 
 A wall-clock budget (--minutes) stops a run that has not reached --frames; with --resume, the next
 call (same --out, on the same machine: the replay stays there) goes on from the checkpoint, the
-replay and the summary, so 250K frames fit calls of 10 minutes. Writes to --out:
-scalars.csv (the trainer's log), curve.png (episode return over env frames, the published figure
-marked), summary.json (frames, wall time, throughput, the last episodes' returns, an evaluation
-of the final policy) and the final checkpoint.
+replay and the summary, so 250K frames fit calls of 10 minutes. Writes to --out (a suite: one folder
+per run, <task>_s<seed>): scalars.csv (the trainer's log), curve.png (episode return over env frames,
+the official seeds' mean and range), summary.json (frames, wall time, throughput, every episode's
+return and end frame, an evaluation of the final policy) and the final checkpoint.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import argparse
 import datetime
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,13 +37,45 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'regolith_policy'))   # runnable without the ROS workspace overlay
 
-from regolith_policy.dreamer import Space, Trainer, evaluate, make_config, plot_curve  # noqa: E402
+from regolith_policy.dreamer import Space, Trainer, evaluate, make_config  # noqa: E402
+from regolith_policy.dreamer.trainer import read_scalars  # noqa: E402
 
 from bench_dreamer import device_name  # noqa: E402
 
-# Official DreamerV3 DMC proprio training returns at 250K env frames (mean of 5 seeds).
-PUBLISHED_250K = {'cartpole_swingup': 840, 'reacher_easy': 963, 'walker_walk': 890,
-                  'cheetah_run': 481, 'pendulum_swingup': 848, 'cartpole_balance': 976}
+OFFICIAL = ROOT / 'benchmarks' / 'reference' / 'dmc_official_scores.json'
+
+
+def official_curves(task: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The official seeds of `task`: env frames (X,) and returns (seeds, X), or None."""
+    runs = json.loads(OFFICIAL.read_text())['tasks'].get(task)
+    if not runs:
+        return None
+    frames = np.array([x for x, _ in next(iter(runs.values()))], float)
+    return frames, np.array([[y for _, y in run] for run in runs.values()], float)
+
+
+def official_at(task: str, frames: int) -> dict | None:
+    """Mean, min and max of the official seeds at the binned frame count nearest `frames`."""
+    curves = official_curves(task)
+    if curves is None:
+        return None
+    x, y = curves
+    i = int(np.argmin(np.abs(x - frames)))
+    return {'frames': int(x[i]), 'mean': round(float(y[:, i].mean()), 1),
+            'min': round(float(y[:, i].min()), 1), 'max': round(float(y[:, i].max()), 1)}
+
+
+def dmc_task(task: str) -> tuple[str, str]:
+    """'walker_walk' -> ('walker', 'walk'); the official names' 'cup_catch' and the suite's
+    'ball_in_cup_catch' both -> ('ball_in_cup', 'catch')."""
+    from dm_control import suite
+    parts = task.split('_')
+    for k in range(len(parts) - 1, 0, -1):   # the longest domain first: ball_in_cup before ball
+        domain, name = '_'.join(parts[:k]), '_'.join(parts[k:])
+        domain = 'ball_in_cup' if domain == 'cup' else domain
+        if (domain, name) in suite.ALL_TASKS:
+            return domain, name
+    raise ValueError(f'unknown dm_control task {task!r}')
 
 
 class DMCVecEnv:
@@ -49,9 +87,7 @@ class DMCVecEnv:
     def __init__(self, task: str, num_envs: int, repeat: int = 2, seed: int = 0):
         os.environ.setdefault('MUJOCO_GL', 'disable')   # no rendering: proprioceptive only
         from dm_control import suite
-        domain, _, name = task.partition('_')
-        if (domain, name) not in suite.ALL_TASKS:
-            raise ValueError(f'unknown dm_control task {task!r}')
+        domain, name = dmc_task(task)
         self.envs = [suite.load(domain, name, task_kwargs={'random': seed + i}) for i in range(num_envs)]
         self.num_envs, self.repeat = num_envs, repeat
         spec = self.envs[0].action_spec()
@@ -101,16 +137,121 @@ class DMCVecEnv:
 
 
 def plot(logdir: Path, task: str, repeat: int) -> Path:
-    """Episode return over env frames, the published figure marked."""
-    published = PUBLISHED_250K.get(task)
-    reference = {f'published DreamerV3 at 250K frames ({published})': ([250_000], [published])} if published else None
-    return plot_curve(logdir, reference=reference, x_scale=repeat, xlabel='env frames (agent steps x action repeat)',
-                      title=f'DreamerV3 (this implementation), dmc {task}', ylim=(0, 1000))
+    """Episode returns over env frames, binned like the official curves, against the official
+    seeds' mean and range."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    series = read_scalars(logdir / 'scalars.csv').get('episode/score')
+    curves = official_curves(task)
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
+    right = 20_000
+    if curves is not None:
+        x, y = curves
+        ax.fill_between(x, y.min(0), y.max(0), color='0.85', label=f'official, {len(y)} seeds (range)')
+        ax.plot(x, y.mean(0), 'k--', lw=1, label='official mean')
+    if series is not None:
+        ex, ey = series[0] * repeat, series[1]
+        ax.plot(ex, ey, '.', ms=3, alpha=0.4, label='episodes')
+        edges = curves[0] if curves is not None else np.arange(10_000, ex.max() + 10_000, 10_000)
+        ax.plot(*binned(ex, ey, edges), 'C1-', label='this run, 10K-frame bins')
+        right = max(right, float(ex.max()) * 1.05)
+    ax.set_xlim(0, right)
+    ax.set_xlabel('env frames (agent steps x action repeat)')
+    ax.set_ylabel('episode return')
+    ax.set_title(f'DreamerV3 (this implementation), dmc {task}')
+    ax.set_ylim(0, 1000)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = logdir / 'curve.png'
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def binned(frames, returns, edges) -> tuple[np.ndarray, np.ndarray]:
+    """Mean return of the episodes that ended in (x - 10K, x] for each official frame x (the
+    official curves' 10K-frame bins); bins without an episode are left out."""
+    frames, returns = np.asarray(frames, float), np.asarray(returns, float)
+    xs, ys = [], []
+    for x in edges:
+        inside = (frames > x - 10_000) & (frames <= x)
+        if inside.any():
+            xs.append(x)
+            ys.append(returns[inside].mean())
+    return np.array(xs), np.array(ys)
+
+
+def parse_set(items) -> dict:
+    """['loss.dyn=0.5', 'loss.actor_grad=backprop'] -> {'loss.dyn': 0.5, ...} (JSON values, else str)."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition('=')
+        if not sep or '.' not in key:
+            raise SystemExit(f'--set takes section.key=value, not {item!r}')
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def run_suite(args, argv) -> dict:
+    """One child process per task and seed (the card has room for several), each writing
+    OUT/<task>_s<seed>; waits for all and prints their progress every --poll seconds."""
+    tasks = [t for t in args.tasks.split(',') if t]
+    seeds = [int(x) for x in str(args.seeds).split(',') if x != '']
+    for task in tasks:
+        dmc_task(task)                       # fail before starting anything
+    args.out.mkdir(parents=True, exist_ok=True)
+    # the children get every argument but the suite's own
+    rest, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a in ('--tasks', '--seeds', '--out', '--poll'):
+            skip = True
+            continue
+        if a.startswith(('--tasks=', '--seeds=', '--out=', '--poll=')):
+            continue
+        rest.append(a)
+    procs = {}
+    for task in tasks:
+        for seed in seeds:
+            out = args.out / f'{task}_s{seed}'
+            out.mkdir(parents=True, exist_ok=True)
+            cmd = [sys.executable, __file__, '--task', task, '--seed', str(seed), '--out', str(out), *rest]
+            log = open(out / 'log.txt', 'a')
+            procs[out.name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), out)
+    while any(p.poll() is None for p, _ in procs.values()):
+        time.sleep(args.poll)
+        print(suite_status(procs), flush=True)
+    print(suite_status(procs), flush=True)
+    return {name: p.returncode for name, (p, _) in procs.items()}
+
+
+def suite_status(procs) -> str:
+    lines = []
+    for name, (p, out) in procs.items():
+        try:
+            s = json.loads((out / 'summary.json').read_text())
+            lines.append(f"{name}: {s.get('frames', 0)} frames, last-10 {s.get('last10_mean_return')}, "
+                         f"{s.get('frames_per_s')} frames/s" + ('' if p.poll() is None else f' (exit {p.returncode})'))
+        except (OSError, ValueError):
+            lines.append(f'{name}: starting' if p.poll() is None else f'{name}: exit {p.returncode}')
+    return '\n'.join(lines)
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--task', default='cartpole_swingup')
+    ap.add_argument('--tasks', default='', help='comma-separated tasks: a suite, one process per task and seed')
+    ap.add_argument('--seeds', default='0', help='comma-separated seeds of a suite')
+    ap.add_argument('--poll', type=float, default=60.0, help='seconds between a suite\'s progress lines')
+    ap.add_argument('--set', action='append', metavar='SECTION.KEY=VALUE',
+                    help='a DreamerV3 config override, e.g. loss.actor_grad=backprop (repeatable)')
     ap.add_argument('--frames', type=int, default=250_000, help='env frames to train for')
     ap.add_argument('--minutes', type=float, default=0.0, help='wall-clock budget (0: none)')
     ap.add_argument('--preset', default='12M')
@@ -130,6 +271,9 @@ def main(argv=None) -> dict:
     ap.add_argument('--plot-only', action='store_true', help="redraw --out's curve.png and exit")
     ap.add_argument('--out', type=Path, default=ROOT / 'runs' / 'dmc')
     args = ap.parse_args(argv)
+    overrides = parse_set(args.set)
+    if args.tasks:
+        return run_suite(args, list(sys.argv[1:] if argv is None else argv))
     if args.plot_only:
         print(plot(args.out, args.task, args.repeat))
         return {}
@@ -143,7 +287,8 @@ def main(argv=None) -> dict:
     cfg = make_config(args.preset, {'run.envs': args.envs, 'run.train_ratio': args.train_ratio,
                                     'run.seed': args.seed, 'run.log_every': 2000, 'run.save_every': 0,
                                     'run.cuda_graph': args.cuda_graph == 'on',
-                                    'run.compile': args.compile == 'on', 'run.save_replay': args.resume})
+                                    'run.compile': args.compile == 'on', 'run.save_replay': args.resume,
+                                    **overrides})
     args.out.mkdir(parents=True, exist_ok=True)
     out_json = args.out / 'summary.json'
     previous = json.loads(out_json.read_text()) if args.resume and out_json.exists() else {}
@@ -159,16 +304,19 @@ def main(argv=None) -> dict:
                'action_repeat': args.repeat, 'train_ratio': args.train_ratio,
                'cuda_graph': cfg.run.cuda_graph and device.type == 'cuda',
                'compile': cfg.run.compile and device.type == 'cuda',
-               'published_250k_frames': PUBLISHED_250K.get(args.task),
+               'task': args.task, 'seed': args.seed, 'overrides': overrides,
+               'protocol': 'score = training-episode return at the env frame it ended (agent steps x repeat, over envs)',
                'command': ' '.join(['python', 'benchmarks/bench_dmc.py', *(argv or sys.argv[1:])])}
     # a resumed run goes on counting where its last call stopped (episodes in progress restart)
     scores = list(previous.get('episode_returns', []))
+    ends = list(previous.get('episode_frames', []))
     prior_wall = float(previous.get('wall_s', 0.0))
     summary['calls'] = int(previous.get('calls', 0)) + 1
     t0 = time.perf_counter()
     while trainer.step < steps and time.monotonic() < deadline:
         chunk = trainer.run(min(steps, trainer.step + 1000 * args.envs))
         scores += chunk['scores']
+        ends += [step * args.repeat for step in chunk['score_steps']]
         wall = prior_wall + time.perf_counter() - t0
         recent = scores[-10:]
         summary.update(frames=trainer.step * args.repeat, updates=trainer.updates, episodes=len(scores),
@@ -176,7 +324,8 @@ def main(argv=None) -> dict:
                        agent_steps_per_s=round(trainer.step / wall, 1),
                        last10_mean_return=round(float(np.mean(recent)), 1) if recent else None,
                        best_return=round(float(max(scores)), 1) if scores else None,
-                       episode_returns=[round(x, 1) for x in scores])
+                       episode_returns=[round(x, 1) for x in scores], episode_frames=ends,
+                       official_now=official_at(args.task, trainer.step * args.repeat))
         out_json.write_text(json.dumps(summary, indent=2) + '\n')   # kept if a time limit stops the run
         print(f"{summary['frames']:7d} frames  {len(scores):4d} episodes  last-10 return "
               f"{summary['last10_mean_return']}  {summary['frames_per_s']} frames/s  "

@@ -138,7 +138,9 @@ class Trainer:
     # --- loop ------------------------------------------------------------------------------------
 
     def run(self, steps: int, progress: bool = False) -> dict:
-        """Collect and train until `steps` env steps in total (counted over all envs)."""
+        """Collect and train until `steps` env steps in total (counted over all envs). Returns
+        the counters and the episodes finished meanwhile: their scores and, for each, the env
+        step count at which it ended (`score_steps`, what scalars.csv logs it at)."""
         run = self.config.run
         if self._obs is None:
             self._obs = self.env.reset()
@@ -148,7 +150,7 @@ class Trainer:
         train_metrics = defaultdict(list)
         last_log = self.step
         t0, s0 = time.perf_counter(), self.step
-        scores = []
+        scores, score_steps = [], []
         min_steps = max(run.train_start, run.batch_size * run.batch_length)
         bar = None
         if progress:
@@ -160,8 +162,10 @@ class Trainer:
             self.replay.add({**{k: obs[k] for k in (*self.agent.obs_space, *FLAGS)},
                              'action': action, **out})
             self._obs = obs = self.env.step(action)
-            scores += self._track(obs)
+            finished = self._track(obs)
             self.step += self.num_envs
+            scores += finished
+            score_steps += [self.step] * len(finished)
             if self.replay.ready(min_steps):
                 self.owed += self.ratio * self.num_envs
                 while self.owed >= 1.0:
@@ -186,7 +190,7 @@ class Trainer:
         if bar is not None:
             bar.close()
         return {'step': self.step, 'updates': self.updates, 'episodes': self.episodes,
-                'scores': scores, 'seconds': time.perf_counter() - t0}
+                'scores': scores, 'score_steps': score_steps, 'seconds': time.perf_counter() - t0}
 
     def _track(self, obs: dict) -> list[float]:
         """Episode score/length and summed `log/` keys; logs each finished episode."""
