@@ -1,6 +1,7 @@
 """Trains DreamerV3 on the in-process excavation environment (regolith_policy.env.ExcavationEnv:
 the simulator and the OSC controller, no ROS) and scores the result against the scripted baseline
-on the paper's metrics, both acting through the policy node's agent interface on the same episodes.
+on the paper's metrics, both acting through the policy node's agent interface on the same episodes
+(regolith_policy.evaluation, which scripts/evaluate.py runs on the held-out tools for Table 1).
 
     python scripts/train_excavation.py --device cuda --minutes 8 --out /tmp/excavation   # GPU machine
     python scripts/train_excavation.py --preset debug --envs 2 --particles 500 --steps 400   # CPU smoke run
@@ -31,14 +32,14 @@ ROOT = Path(__file__).resolve().parents[1]
 for package in ("regolith_sim", "regolith_osc_controller", "regolith_policy"):
     sys.path.insert(0, str(ROOT / package))   # runnable without the ROS workspace overlay
 
-from regolith_policy.agents import make_agent  # noqa: E402
-from regolith_policy.env import REWARD_TERMS, EnvConfig, ExcavationEnv  # noqa: E402
+from regolith_policy.env import EnvConfig, ExcavationEnv  # noqa: E402
+from regolith_policy.evaluation import BETTER, AgentSpec, Job, Settings, load_agents, run_episodes  # noqa: E402
 from regolith_sim.granular import GranularConfig  # noqa: E402
 from regolith_sim.simulation import SimConfig  # noqa: E402
-from regolith_sim.task import TaskConfig  # noqa: E402
+from regolith_sim.task import REWARD_TERMS, TaskConfig, episode_seed  # noqa: E402
 
-# The paper's metrics and which way is better.
-METRICS = {"excavated_volume": "higher", "dust_cumulative": "lower", "jerk_mean_squared": "lower"}
+# The paper's metrics and which way is better (regolith_policy.evaluation's).
+METRICS = BETTER
 EVAL_SEED_OFFSET = 10_000  # evaluation episodes never repeat a training episode's seed
 
 
@@ -50,32 +51,21 @@ def env_config(args, num_envs: int, seed: int) -> EnvConfig:
                      sim=SimConfig(num_envs=num_envs, granular=granular, device=args.sim_device))
 
 
-def evaluate_agent(kind: str, args, checkpoint: str = "") -> list[dict]:
-    """One episode per environment of `args.eval_episodes` environments, with one agent each (the
-    policy node's agent: it holds its own recurrent state); the metrics at each episode's end."""
-    env = ExcavationEnv(env_config(args, args.eval_episodes, args.seed + EVAL_SEED_OFFSET))
-    # a DreamerV3 agent samples its latent: seed each one (the scripted agent is deterministic)
-    agents = [make_agent(kind, env.action_dim, checkpoint, **({"seed": i} if kind == "dreamer" else {}))
-              for i in range(env.num_envs)]
-    env.reset()
-    results: list[dict | None] = [None] * env.num_envs
+def evaluate_agent(kind: str, args, checkpoint: str = "", device: str | None = None) -> list[dict]:
+    """`args.eval_episodes` episodes of the run's tools (--tool, default the training distribution)
+    in parallel environments, through regolith_policy.evaluation (the policy node's agents, as
+    scripts/evaluate.py runs them on the held-out tools); the metrics at each episode's end."""
+    settings = Settings(particles=args.particles, episode_seconds=args.episode_seconds, substeps=args.substeps,
+                        iterations=args.iterations, terrain=args.terrain, device=args.sim_device,
+                        envs=args.eval_episodes, agent_device=device)
+    base = args.seed + EVAL_SEED_OFFSET
+    jobs = [Job(args.tool, e, episode_seed(base, e, 0)) for e in range(args.eval_episodes)]
+    specs, policies = load_agents([AgentSpec(kind, args.mode, checkpoint)], device)
     # the episode's return and each reward term's sum: whether the reward ranks the agents as the
     # metrics do (what the training optimizes is the return, not the metrics)
-    returns = np.zeros(env.num_envs)
-    term_sums = {name: np.zeros(env.num_envs) for name in REWARD_TERMS}
-    while any(r is None for r in results):
-        actions = np.stack([agent.act(env.agent_observation(i)) for i, agent in enumerate(agents)])
-        obs = env.step(actions)
-        running = np.array([r is None for r in results])
-        returns += np.where(running, obs["reward"], 0.0)
-        for name, total in term_sums.items():
-            total += np.where(running, obs[f"log/{name}"], 0.0)
-        for i in np.flatnonzero(obs["is_last"]):
-            if results[i] is None:
-                results[i] = {key: float(env.infos[i][key]) for key in METRICS}
-                results[i]["return"] = round(float(returns[i]), 3)
-                results[i]["reward_terms"] = {name: round(float(t[i]), 3) for name, t in term_sums.items()}
-    return results
+    return [{**{key: row[key] for key in METRICS}, "tool": row["tool"], "return": round(row["return"], 3),
+             "reward_terms": {name: round(row[name], 3) for name in REWARD_TERMS}}
+            for row in run_episodes(specs[0], jobs, settings, policies)]
 
 
 def compare(trained: list[dict], scripted: list[dict]) -> dict:
@@ -173,7 +163,7 @@ def main(argv=None) -> dict:
         print(f"no curve.png ({err})")
     if args.eval_episodes:
         t1 = time.perf_counter()
-        dreamer = evaluate_agent("dreamer", args, str(policy_file))
+        dreamer = evaluate_agent("dreamer", args, str(policy_file), device=str(device))
         scripted = evaluate_agent("scripted", args)
         summary["evaluation"] = {"episodes": args.eval_episodes, "seed": args.seed + EVAL_SEED_OFFSET,
                                  "dreamer": dreamer, "scripted": scripted, "mean": compare(dreamer, scripted),

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from conftest import private_regolith_cache
@@ -323,7 +321,7 @@ def test_the_observed_tool_point_is_the_same_for_every_tool():
         arm = env.task.sim.arms[0]
         arm.reset(panda.Q_DEFAULT)
         p, R = arm.flange_pose()
-        tcp, R_obs = env.task.tool_pose(0)
+        tcp, _ = env.task.tool_pose(0)
         np.testing.assert_allclose(tcp, p + R @ np.array([0.0, 0.0, 0.1]), atol=1e-12)
         np.testing.assert_allclose(env.controllers[0].config.tcp_offset, [0.0, 0.0, 0.1])
         observations.append(env.task.observation(0))

@@ -41,7 +41,7 @@ def test_trains_checkpoints_resumes_and_scores_both_agents(tmp_path):
         episodes = evaluation[agent]
         assert len(episodes) == 2
         for metrics in episodes:
-            assert metrics["excavated_volume"] >= 0.0 and 0.0 <= metrics["dust_cumulative"] <= 1.0
+            assert metrics["excavated_volume"] >= 0.0 and metrics["dust"] >= 0.0
             assert metrics["jerk_mean_squared"] > 0.0   # both agents moved the arm
             # the return is the sum of the logged terms: none left out of the log, none counted twice
             assert abs(metrics["return"] - sum(metrics["reward_terms"].values())) < 1e-2 + 1e-4 * abs(metrics["return"])
@@ -52,12 +52,12 @@ def test_trains_checkpoints_resumes_and_scores_both_agents(tmp_path):
 
 def test_compare_takes_each_metric_the_right_way():
     from train_excavation import compare
-    dreamer = [{"excavated_volume": 0.03, "dust_cumulative": 0.5, "jerk_mean_squared": 10.0, "return": -5.0}]
-    scripted = [{"excavated_volume": 0.02, "dust_cumulative": 0.6, "jerk_mean_squared": 20.0, "return": 2.0},
-                {"excavated_volume": 0.02, "dust_cumulative": 0.6, "jerk_mean_squared": 20.0, "return": 4.0}]
+    dreamer = [{"excavated_volume": 0.03, "dust": 0.5, "jerk_mean_squared": 10.0, "return": -5.0}]
+    scripted = [{"excavated_volume": 0.02, "dust": 0.6, "jerk_mean_squared": 20.0, "return": 2.0},
+                {"excavated_volume": 0.02, "dust": 0.6, "jerk_mean_squared": 20.0, "return": 4.0}]
     out = compare(dreamer, scripted)
     assert out["return"] == {"dreamer": -5.0, "scripted": 3.0}   # reported, not part of the verdict
-    assert out["beats_scripted"] and all(out[k]["dreamer_wins"] for k in ("excavated_volume", "dust_cumulative"))
+    assert out["beats_scripted"] and all(out[k]["dreamer_wins"] for k in ("excavated_volume", "dust"))
     worse_jerk = [dict(dreamer[0], jerk_mean_squared=30.0)]
     out = compare(worse_jerk, scripted)
     assert not out["jerk_mean_squared"]["dreamer_wins"] and not out["beats_scripted"]

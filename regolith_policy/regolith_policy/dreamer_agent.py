@@ -15,20 +15,27 @@ import numpy as np
 from regolith_policy.agents import AgentObservation, CheckpointError
 
 
+def load_checkpoint(path: Path, device: str | None = None, low_precision: bool = False):
+    """The inference policy of a checkpoint or export; CheckpointError if it cannot be loaded."""
+    from regolith_policy.dreamer import CheckpointError as DreamerCheckpointError
+    from regolith_policy.dreamer import load_policy
+    try:
+        return load_policy(path, device=device, low_precision=low_precision)
+    except (FileNotFoundError, DreamerCheckpointError, KeyError, ValueError) as err:
+        raise CheckpointError(f"cannot load DreamerV3 checkpoint {path}: {err}") from None
+
+
 class DreamerAgent:
     """`seed`: the world model samples its stochastic latent even when acting (DreamerV3 does); torch's
     generator is re-seeded with seed + episode number at each reset, so that a lockstep graph run
-    repeats exactly. `low_precision`: on a CPU, int8 weights (regolith_policy.dreamer.int8)."""
+    repeats exactly. `low_precision`: on a CPU, int8 weights (regolith_policy.dreamer.int8). `policy`: one
+    already loaded (load_checkpoint), shared by agents that act in parallel environments (each holds
+    its own carry), instead of loading `path` again."""
 
     def __init__(self, path: Path, action_dim: int, device: str | None = None, seed: int = 0,
-                 low_precision: bool = False):
+                 low_precision: bool = False, policy=None):
         self.seed, self.episodes = int(seed), 0
-        from regolith_policy.dreamer import CheckpointError as DreamerCheckpointError
-        from regolith_policy.dreamer import load_policy
-        try:
-            self.policy = load_policy(path, device=device, low_precision=low_precision)
-        except (FileNotFoundError, DreamerCheckpointError, KeyError, ValueError) as err:
-            raise CheckpointError(f"cannot load DreamerV3 checkpoint {path}: {err}") from None
+        self.policy = policy if policy is not None else load_checkpoint(path, device, low_precision)
         if self.policy.act_dim != action_dim:
             raise CheckpointError(f"checkpoint {path} acts in {self.policy.act_dim} dimensions, the node's mode "
                                   f"needs {action_dim}")

@@ -101,8 +101,9 @@ class ExcavationEnv:
     def _episode_seed(self, env: int) -> int:
         return episode_seed(self._base_seed, env, int(self._episode_counts[env]))
 
-    def _reset_env(self, env: int) -> None:
-        self.infos[env] = self.task.reset(env, seed=self._episode_seed(env), tool=self.config.tool,
+    def _reset_env(self, env: int, seed: int | None = None, tool: str | None = None) -> None:
+        seed = self._episode_seed(env) if seed is None else int(seed)
+        self.infos[env] = self.task.reset(env, seed=seed, tool=self.config.tool if tool is None else tool,
                                           terrain=self.config.terrain)
         self._episode_counts[env] += 1
         tool = self.task.episodes[env].tool
@@ -136,12 +137,17 @@ class ExcavationEnv:
                 obs[depth_key(i)] = maps[:, i]
         return obs
 
-    def reset(self, seed: int | None = None) -> dict:
-        """Start a new episode everywhere; a seed restarts the run's episode sequence from that base."""
+    def reset(self, seed: int | None = None, *, seeds=None, tools=None) -> dict:
+        """Start a new episode everywhere; a seed restarts the run's episode sequence from that base.
+        `seeds`, `tools` (one per environment): this reset's episode seeds and tool specs instead
+        (evaluation: the same episodes for every agent); later automatic resets go on as before."""
         if seed is not None:
             self._base_seed, self._episode_counts[:] = int(seed), 0
+        for name, values in (("seeds", seeds), ("tools", tools)):
+            if values is not None and len(values) != self.num_envs:
+                raise ValueError(f"{name}: one per environment ({self.num_envs}), got {len(values)}")
         for env in range(self.num_envs):
-            self._reset_env(env)
+            self._reset_env(env, None if seeds is None else seeds[env], None if tools is None else tools[env])
         return self._observe(np.zeros(self.num_envs), np.ones(self.num_envs), np.zeros(self.num_envs),
                              [{}] * self.num_envs)
 

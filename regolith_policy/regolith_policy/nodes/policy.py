@@ -89,6 +89,8 @@ class PolicyNode(Node):
             options = {"pile_center": tuple(p("pile_center", [0.5, 0.0])), "pile_top": float(p("pile_top", -0.118))}
         elif kind == "dreamer":
             options = {"seed": int(p("seed", 0)), "low_precision": bool(p("cpu_low_precision", True))}
+        elif kind == "random":
+            options = {"seed": int(p("seed", 0))}
         self.controller_config = ControllerConfig.from_mapping({
             k: p(k, v) for k, v in ControllerConfig().to_mapping().items()
             if k in ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max",
