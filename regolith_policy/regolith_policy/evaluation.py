@@ -398,8 +398,9 @@ def table_markdown(summary: dict, settings: Settings, episodes: int) -> str:
     agent, then the per-tool breakdown, the specialist check and the variants."""
     ref = summary["normalized_by"]
     tools = summary["table_tools"]
-    lines = ["# Evaluation on the held-out tools (Table 1's layout)", "",
-             f"{episodes} episode(s) per tool x {len(tools)} tools ({', '.join(tools)}); "
+    which = "the 8 held-out tools" if sorted(tools) == sorted(HELDOUT_NAMES) else f"{len(tools)} tools"
+    lines = ["# Evaluation in Table 1's layout", "",
+             f"{episodes} episode(s) per tool x {which} ({', '.join(tools)}); "
              f"{settings.particles} particles, {settings.episode_seconds:g} s episodes, granular "
              f"{settings.substeps} x {settings.iterations}, {settings.gain_mapping} gain mapping, device "
              f"{settings.device}, seed {settings.seed}. Metrics: regolith_sim.task (SRB's definitions).", ""]
@@ -445,7 +446,7 @@ def table_markdown(summary: dict, settings: Settings, episodes: int) -> str:
             lines.append(f"- {label} ({m['role']}): {_fmt(m)} L")
     else:
         lines.append(f"Not run: {check['why']}.")
-    lines += ["", "## Variants and diagnostics over the held-out tools", "",
+    lines += ["", "## Variants and diagnostics over the table's tools", "",
               "| Agent | Volume, hard cut [L] | Dust, paper's reading (0.02 m/s each step, summed) | "
               "Dust ever (fraction, saturates) | Return |", "|---|---|---|---|---|"]
     for label, a in summary["agents"].items():
@@ -543,9 +544,11 @@ def evaluate(specs: list[AgentSpec], tools: list[str], episodes: int, settings: 
     rows = read_rows(csv_file)
     if rows or csv_file.exists():
         write_rows(csv_file, rows, append=False)  # drops a row a kill cut short
-    previous = json.loads((out / "run.json").read_text())["agents"] if (out / "run.json").is_file() else {}
-    (out / "run.json").write_text(json.dumps({"protocol": record["protocol"],
-                                              "agents": {**previous, **record["agents"]}}, indent=2) + "\n")
+    previous = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else {}
+    history = previous.get("runs", [])  # every finished invocation on this folder: what it ran, how long
+    run_record = {"protocol": record["protocol"], "agents": {**previous.get("agents", {}), **record["agents"]},
+                  "runs": history}
+    (out / "run.json").write_text(json.dumps(run_record, indent=2) + "\n")
     done = {(r["agent"], r["tool"], r["episode"]) for r in rows}
     jobs = make_jobs(tools, episodes, settings.seed)
     todo = {s.label: [j for j in jobs if (s.label, j.tool, j.episode) not in done] for s in specs}
@@ -568,10 +571,14 @@ def evaluate(specs: list[AgentSpec], tools: list[str], episodes: int, settings: 
     finally:
         if bar is not None:
             bar.close()
+    date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    history.append({"date": date, "commit": commit(), "command": command, "machine": machine(settings.device),
+                    "episodes_run": sum(len(v) for v in todo.values()),
+                    "wall_s": round(time.perf_counter() - t0, 1)})
+    (out / "run.json").write_text(json.dumps(run_record, indent=2) + "\n")
     summary = {"benchmark": "the paper's evaluation protocol (regolith_policy.evaluation)",
-               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-               "commit": commit(), "command": command, "machine": machine(settings.device),
-               "wall_s_this_run": round(time.perf_counter() - t0, 1),
+               "date": date, "commit": commit(), "command": command, "machine": machine(settings.device),
+               "wall_s_this_run": history[-1]["wall_s"], "runs": history,
                "configuration": {**dataclasses.asdict(settings), "episodes_per_tool": episodes, "tools": tools,
                                  "agents": record["agents"]},
                **summarize(rows, specs, tools, episodes, reference)}
