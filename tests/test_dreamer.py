@@ -371,6 +371,26 @@ def test_laprop_step_hand_example():
     w.grad = torch.ones(1)
     opt.step()
     assert w.item() == pytest.approx(1.0 - 0.01, rel=1e-4)
+    # Parameter groups keep their own rates: the first step moves each by its lr (u = sign(g)).
+    a, b = torch.nn.Parameter(torch.zeros(2)), torch.nn.Parameter(torch.zeros(1))
+    opt = LaProp([{'params': [a], 'lr': 0.1}, {'params': [b], 'lr': 0.3}], lr=0.2, warmup=0, agc=1e9)
+    a.grad, b.grad = torch.tensor([2.0, -1.0]), torch.tensor([5.0])
+    stats = opt.step()
+    assert torch.allclose(a.data, torch.tensor([-0.1, 0.1])) and torch.allclose(b.data, torch.tensor([-0.3]))
+    assert stats['grad_norm'].item() == pytest.approx(math.hypot(math.sqrt(5.0), 5.0))
+
+
+def test_world_model_and_actor_critic_learning_rates():
+    agent = Agent(SPACE, 2, tiny_config(**{'opt.wm_lr': 1e-4, 'opt.ac_lr': 3e-5}), device='cpu')
+    wm, ac = agent.opt.param_groups
+    assert (wm['lr'], ac['lr']) == (1e-4, 3e-5)
+    expected = {id(p) for p in [*agent.net.actor.parameters(), *agent.critic.parameters()]}
+    assert {id(p) for p in ac['params']} == expected
+    everything = {id(p) for p in agent.modules.parameters()}
+    assert {id(p) for p in wm['params']} == everything - expected
+    assert any(p is agent.net.enc.mlp[0][0].weight for p in wm['params'])
+    default = Agent(SPACE, 2, tiny_config(), device='cpu')
+    assert [g['lr'] for g in default.opt.param_groups] == [default.config.opt.lr] * 2
 
 
 # --- replay --------------------------------------------------------------------------------------

@@ -478,8 +478,12 @@ class Agent(Policy):
         self.opt = None
         if self.device.type != 'meta':
             o = config.opt
-            self.opt = LaProp(self.modules.parameters(), o.lr, o.warmup, o.agc, o.pmin,
-                              o.beta1, o.beta2, o.eps)
+            actor_critic = [*self.net.actor.parameters(), *self.critic.parameters()]
+            ids = {id(p) for p in actor_critic}
+            world_model = [p for p in self.modules.parameters() if id(p) not in ids]
+            groups = [{'params': world_model, 'lr': o.wm_lr or o.lr},
+                      {'params': actor_critic, 'lr': o.ac_lr or o.lr}]
+            self.opt = LaProp(groups, o.lr, o.warmup, o.agc, o.pmin, o.beta1, o.beta2, o.eps)
         self._metric_names: list[str] | None = None
 
     def parameter_counts(self) -> dict[str, int]:

@@ -87,6 +87,10 @@ class OptConfig:
     beta1: float = 0.9            # momentum
     beta2: float = 0.999          # RMS
     eps: float = 1e-20
+    # Per-part learning rates, 0 = lr (one rate, the current official). The 2023 agent behind the
+    # official DMC curves used 1e-4 for the world model and 3e-5 for actor and critic (Adam).
+    wm_lr: float = 0.0            # encoder, RSSM, decoder, reward and continue heads
+    ac_lr: float = 0.0            # actor and critic
 
 
 @dataclass

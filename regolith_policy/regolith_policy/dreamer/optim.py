@@ -28,12 +28,14 @@ class LaProp(torch.optim.Optimizer):
         device = self.param_groups[0]['params'][0].device
         self.count = torch.zeros((), dtype=torch.float32, device=device)   # updates done
 
-    def lr_now(self, step: torch.Tensor) -> torch.Tensor:
-        """Learning rate of update number `step` (1-based): a linear ramp from 0 over `warmup`."""
+    def lr_now(self, step: torch.Tensor, lr: float | None = None) -> torch.Tensor:
+        """Learning rate of update number `step` (1-based): a linear ramp from 0 over `warmup` to
+        `lr` (a parameter group's own, else the default)."""
         g = self.defaults
+        lr = g['lr'] if lr is None else lr
         if not g['warmup']:
-            return torch.full_like(step, g['lr'])
-        return g['lr'] * ((step - 1) / g['warmup']).clamp(max=1.0)
+            return torch.full_like(step, lr)
+        return lr * ((step - 1) / g['warmup']).clamp(max=1.0)
 
     @torch.no_grad()
     def step(self, closure=None) -> dict:
@@ -41,7 +43,7 @@ class LaProp(torch.optim.Optimizer):
         assert closure is None
         self.count.add_(1)
         t = self.count
-        stats = {}
+        factors, gnorms, pnorms, lrs = [], [], [], []
         for group in self.param_groups:
             params = [p for p in group['params'] if p.grad is not None]
             grads = [p.grad for p in params]
@@ -58,12 +60,12 @@ class LaProp(torch.optim.Optimizer):
             torch._foreach_add_(denom, group['eps'])
             updates = torch._foreach_div(grads, denom)
             torch._foreach_lerp_(mus, updates, 1 - b1)
-            lr = self.lr_now(t)
+            lr = self.lr_now(t, group['lr'])
             torch._foreach_add_(params, torch._foreach_mul(mus, -lr / (1 - b1 ** t)))
-
-            stats = {'grad_norm': gnorm.norm(), 'clip_frac': (factor < 1).float().mean(),
-                     'lr': lr, 'param_norm': pnorm.norm()}
-        return stats
+            factors.append(factor), gnorms.append(gnorm), pnorms.append(pnorm), lrs.append(lr)
+        factor, gnorm, pnorm = torch.cat(factors), torch.cat(gnorms), torch.cat(pnorms)
+        return {'grad_norm': gnorm.norm(), 'clip_frac': (factor < 1).float().mean(),
+                'lr': lrs[0], 'param_norm': pnorm.norm()}   # lr of the first group
 
 
 def agc_factors(grads, params, clip: float, pmin: float):
