@@ -23,12 +23,15 @@ return and end frame, an evaluation of the final policy) and the final checkpoin
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
 import subprocess
 import sys
+import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -211,10 +214,10 @@ def run_suite(args, argv) -> dict:
         if skip:
             skip = False
             continue
-        if a in ('--tasks', '--seeds', '--out', '--poll'):
+        if a in ('--tasks', '--seeds', '--out', '--poll', '--parallel'):
             skip = True
             continue
-        if a.startswith(('--tasks=', '--seeds=', '--out=', '--poll=')):
+        if a.startswith(('--tasks=', '--seeds=', '--out=', '--poll=', '--parallel=')):
             continue
         rest.append(a)
     procs = {}
@@ -250,6 +253,8 @@ def main(argv=None) -> dict:
     ap.add_argument('--tasks', default='', help='comma-separated tasks: a suite, one process per task and seed')
     ap.add_argument('--seeds', default='0', help='comma-separated seeds of a suite')
     ap.add_argument('--poll', type=float, default=60.0, help='seconds between a suite\'s progress lines')
+    ap.add_argument('--parallel', default='processes', choices=['processes', 'threads'],
+                    help="a suite's runs: one process each, or one thread and CUDA stream each in this process")
     ap.add_argument('--set', action='append', metavar='SECTION.KEY=VALUE',
                     help='a DreamerV3 config override, e.g. loss.actor_grad=backprop (repeatable)')
     ap.add_argument('--frames', type=int, default=250_000, help='env frames to train for')
@@ -272,77 +277,151 @@ def main(argv=None) -> dict:
     ap.add_argument('--out', type=Path, default=ROOT / 'runs' / 'dmc')
     args = ap.parse_args(argv)
     overrides = parse_set(args.set)
+    if args.tasks and args.parallel == 'threads':
+        tasks = [t for t in args.tasks.split(',') if t]
+        for task in tasks:
+            dmc_task(task)                       # fail before starting anything
+        seeds = [int(x) for x in str(args.seeds).split(',') if x != '']
+        return run_threads(args, overrides, tasks, seeds,
+                           ' '.join(['python', 'benchmarks/bench_dmc.py', *(sys.argv[1:] if argv is None else argv)]))
     if args.tasks:
         return run_suite(args, list(sys.argv[1:] if argv is None else argv))
     if args.plot_only:
         print(plot(args.out, args.task, args.repeat))
         return {}
 
-    device = torch.device('cuda' if args.device == 'auto' and torch.cuda.is_available()
-                          else ('cpu' if args.device == 'auto' else args.device))
+    run = DMCRun(args, args.task, args.seed, args.out, overrides,
+                 ' '.join(['python', 'benchmarks/bench_dmc.py', *(sys.argv[1:] if argv is None else argv)]))
+    run.train(run.deadline)
+    return run.finish()
+
+
+def pick_device(name: str) -> torch.device:
+    device = torch.device('cuda' if name == 'auto' and torch.cuda.is_available()
+                          else ('cpu' if name == 'auto' else name))
     if device.type == 'cuda':
         torch.backends.cuda.matmul.allow_tf32 = True
-    torch.manual_seed(args.seed)
-    env = DMCVecEnv(args.task, args.envs, args.repeat, args.seed)
-    cfg = make_config(args.preset, {'run.envs': args.envs, 'run.train_ratio': args.train_ratio,
-                                    'run.seed': args.seed, 'run.log_every': 2000, 'run.save_every': 0,
-                                    'run.cuda_graph': args.cuda_graph == 'on',
-                                    'run.compile': args.compile == 'on', 'run.save_replay': args.resume,
-                                    **overrides})
-    args.out.mkdir(parents=True, exist_ok=True)
-    out_json = args.out / 'summary.json'
-    previous = json.loads(out_json.read_text()) if args.resume and out_json.exists() else {}
-    trainer = Trainer(env, cfg, args.out, resume=args.resume, device=device)
-    if args.resume and trainer.step and not previous:
-        sys.exit(f'{args.out} has a checkpoint but no summary.json to resume from')
-    steps = args.frames // args.repeat                     # agent steps over all envs
-    deadline = time.monotonic() + args.minutes * 60 if args.minutes else float('inf')
-    summary = {'benchmark': f'DreamerV3 on dmc {args.task} (proprio)',
-               'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
-               'device': device_name(device),
-               'torch': torch.__version__, 'preset': args.preset, 'envs': args.envs,
-               'action_repeat': args.repeat, 'train_ratio': args.train_ratio,
-               'cuda_graph': cfg.run.cuda_graph and device.type == 'cuda',
-               'compile': cfg.run.compile and device.type == 'cuda',
-               'task': args.task, 'seed': args.seed, 'overrides': overrides,
-               'protocol': 'score = training-episode return at the env frame it ended (agent steps x repeat, over envs)',
-               'command': ' '.join(['python', 'benchmarks/bench_dmc.py', *(argv or sys.argv[1:])])}
-    # a resumed run goes on counting where its last call stopped (episodes in progress restart)
-    scores = list(previous.get('episode_returns', []))
-    ends = list(previous.get('episode_frames', []))
-    prior_wall = float(previous.get('wall_s', 0.0))
-    summary['calls'] = int(previous.get('calls', 0)) + 1
-    t0 = time.perf_counter()
-    while trainer.step < steps and time.monotonic() < deadline:
-        chunk = trainer.run(min(steps, trainer.step + 1000 * args.envs))
-        scores += chunk['scores']
-        ends += [step * args.repeat for step in chunk['score_steps']]
-        wall = prior_wall + time.perf_counter() - t0
-        recent = scores[-10:]
-        summary.update(frames=trainer.step * args.repeat, updates=trainer.updates, episodes=len(scores),
-                       wall_s=round(wall, 1), frames_per_s=round(trainer.step * args.repeat / wall, 1),
-                       agent_steps_per_s=round(trainer.step / wall, 1),
-                       last10_mean_return=round(float(np.mean(recent)), 1) if recent else None,
-                       best_return=round(float(max(scores)), 1) if scores else None,
-                       episode_returns=[round(x, 1) for x in scores], episode_frames=ends,
-                       official_now=official_at(args.task, trainer.step * args.repeat))
-        out_json.write_text(json.dumps(summary, indent=2) + '\n')   # kept if a time limit stops the run
-        print(f"{summary['frames']:7d} frames  {len(scores):4d} episodes  last-10 return "
-              f"{summary['last10_mean_return']}  {summary['frames_per_s']} frames/s  "
-              f"{trainer.updates} updates", flush=True)
-    if args.checkpoint or args.resume:
-        trainer.save()
-    try:
-        plot(args.out, args.task, args.repeat)
-    except ImportError as e:  # a GPU machine without matplotlib: redraw later with --plot-only
-        print(f'no curve.png ({e})')
-    if args.eval_episodes:
-        ev = evaluate(trainer.agent, DMCVecEnv(args.task, args.eval_episodes, args.repeat, 10_000 + args.seed),
-                      args.eval_episodes)
-        summary['eval_return'] = {'mean': round(ev['mean'], 1), 'episodes': [round(s, 1) for s in ev['scores']]}
-    out_json.write_text(json.dumps(summary, indent=2) + '\n')
-    print(json.dumps(summary, indent=2))
-    return summary
+    return device
+
+
+class DMCRun:
+    """One task and seed: its env, trainer and summary; `train` goes on in chunks of 1000 agent
+    steps until the frames or the deadline are reached (summary.json rewritten after each), `finish`
+    saves, plots and evaluates."""
+
+    def __init__(self, args, task: str, seed: int, out: Path, overrides: dict, command: str):
+        self.args, self.task, self.seed, self.out = args, task, seed, Path(out)
+        device = self.device = pick_device(args.device)
+        torch.manual_seed(seed)
+        env = DMCVecEnv(task, args.envs, args.repeat, seed)
+        cfg = make_config(args.preset, {'run.envs': args.envs, 'run.train_ratio': args.train_ratio,
+                                        'run.seed': seed, 'run.log_every': 2000, 'run.save_every': 0,
+                                        'run.cuda_graph': args.cuda_graph == 'on',
+                                        'run.compile': args.compile == 'on', 'run.save_replay': args.resume,
+                                        **overrides})
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.out_json = self.out / 'summary.json'
+        previous = json.loads(self.out_json.read_text()) if args.resume and self.out_json.exists() else {}
+        self.trainer = Trainer(env, cfg, self.out, resume=args.resume, device=device)
+        if args.resume and self.trainer.step and not previous:
+            sys.exit(f'{self.out} has a checkpoint but no summary.json to resume from')
+        self.steps = args.frames // args.repeat                     # agent steps over all envs
+        self.deadline = time.monotonic() + args.minutes * 60 if args.minutes else float('inf')
+        self.summary = {'benchmark': f'DreamerV3 on dmc {task} (proprio)',
+                        'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
+                        'device': device_name(device),
+                        'torch': torch.__version__, 'preset': args.preset, 'envs': args.envs,
+                        'action_repeat': args.repeat, 'train_ratio': args.train_ratio,
+                        'cuda_graph': cfg.run.cuda_graph and device.type == 'cuda',
+                        'compile': cfg.run.compile and device.type == 'cuda',
+                        'task': task, 'seed': seed, 'overrides': overrides,
+                        'protocol': 'score = training-episode return at the env frame it ended '
+                                    '(agent steps x repeat, over envs)',
+                        'command': command}
+        # a resumed run goes on counting where its last call stopped (episodes in progress restart)
+        self.scores = list(previous.get('episode_returns', []))
+        self.ends = list(previous.get('episode_frames', []))
+        self.prior_wall = float(previous.get('wall_s', 0.0))
+        self.summary['calls'] = int(previous.get('calls', 0)) + 1
+        self.t0 = time.perf_counter()
+
+    def chunk(self, until: int | None = None, quiet: bool = False) -> None:
+        args, trainer = self.args, self.trainer
+        chunk = trainer.run(min(self.steps, trainer.step + 1000 * args.envs, until or self.steps))
+        self.scores += chunk['scores']
+        self.ends += [step * args.repeat for step in chunk['score_steps']]
+        wall = self.prior_wall + time.perf_counter() - self.t0
+        recent = self.scores[-10:]
+        self.summary.update(frames=trainer.step * args.repeat, updates=trainer.updates, episodes=len(self.scores),
+                            wall_s=round(wall, 1), frames_per_s=round(trainer.step * args.repeat / wall, 1),
+                            agent_steps_per_s=round(trainer.step / wall, 1),
+                            last10_mean_return=round(float(np.mean(recent)), 1) if recent else None,
+                            best_return=round(float(max(self.scores)), 1) if self.scores else None,
+                            episode_returns=[round(x, 1) for x in self.scores], episode_frames=self.ends,
+                            official_now=official_at(self.task, trainer.step * args.repeat))
+        self.out_json.write_text(json.dumps(self.summary, indent=2) + '\n')   # kept if a time limit stops the run
+        if not quiet:
+            print(f"{self.out.name}: {self.summary['frames']:7d} frames  {len(self.scores):4d} episodes  last-10 "
+                  f"return {self.summary['last10_mean_return']}  {self.summary['frames_per_s']} frames/s  "
+                  f"{trainer.updates} updates", flush=True)
+
+    def train(self, deadline: float) -> None:
+        while self.trainer.step < self.steps and time.monotonic() < deadline:
+            self.chunk()
+
+    def finish(self) -> dict:
+        args, trainer = self.args, self.trainer
+        if args.checkpoint or args.resume:
+            trainer.save()
+        try:
+            plot(self.out, self.task, args.repeat)
+        except ImportError as e:  # a GPU machine without matplotlib: redraw later with --plot-only
+            print(f'no curve.png ({e})')
+        if args.eval_episodes:
+            ev = evaluate(trainer.agent, DMCVecEnv(self.task, args.eval_episodes, args.repeat, 10_000 + self.seed),
+                          args.eval_episodes)
+            self.summary['eval_return'] = {'mean': round(ev['mean'], 1),
+                                           'episodes': [round(s, 1) for s in ev['scores']]}
+        self.out_json.write_text(json.dumps(self.summary, indent=2) + '\n')
+        return self.summary
+
+
+def run_threads(args, overrides: dict, tasks: list, seeds: list, command: str) -> dict:
+    """Every task and seed in this process, each trainer in its own thread and CUDA stream: kernels
+    of several latency-bound updates overlap on the GPU, where separate processes get time slices
+    (benchmarks/bench_streams.py). The CUDA graphs (and torch.compile) are made one run at a time
+    on the main thread first: each run trains until its update and policy step have been captured;
+    after that a thread only replays graphs. Runs are not repeatable to the bit (the CUDA generator's
+    offsets interleave)."""
+    runs = [DMCRun(args, task, seed, args.out / f'{task}_s{seed}', overrides, command)
+            for task in tasks for seed in seeds]
+    for run in runs:   # GraphedFunction captures at its 4th call: past 5 updates and policy steps
+        while run.trainer.step < run.steps and (run.trainer.updates < 5 or run.trainer.step < 5 * args.envs):
+            run.chunk(until=run.trainer.step + args.envs, quiet=True)
+    deadline = min(run.deadline for run in runs)
+    errors = {}
+
+    def work(run):
+        try:
+            stream = torch.cuda.Stream(run.device) if run.device.type == 'cuda' else None
+            with torch.cuda.stream(stream) if stream is not None else contextlib.nullcontext():
+                run.train(deadline)
+        except Exception as e:  # noqa: BLE001 - reported per run, the others go on
+            errors[run.out.name] = repr(e)
+            traceback.print_exc()
+    threads = [threading.Thread(target=work, args=(run,), name=run.out.name) for run in runs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    results = {}
+    for run in runs:
+        summary = run.finish()
+        if run.out.name in errors:
+            summary['error'] = errors[run.out.name]
+            run.out_json.write_text(json.dumps(summary, indent=2) + '\n')
+        results[run.out.name] = 1 if run.out.name in errors else 0
+    return results
 
 
 if __name__ == '__main__':
