@@ -17,6 +17,10 @@ esac
 source "$REGOLITH_ROOT/ros2_ws/install/setup.bash"
 export ROS_DISTRO=${ROS_DISTRO:-jazzy}
 export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
+# DDS discovery on this machine only, unless you chose: any host of the subnet with the same
+# ROS_DOMAIN_ID could otherwise publish efforts to the arm or reset the episode. For nodes on
+# several hosts, export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (on every host) before sourcing this.
+export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
 # faster discovery at start-up (see the file); a profile of your own takes precedence
 export FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-$REGOLITH_ROOT/ros2_ws/src/regolith_bringup/config/fastdds.xml}
 export PYTHONUNBUFFERED=1

@@ -23,6 +23,8 @@ x-node: &node
   environment: &ros-env
     # One DDS domain for the whole graph (override: ROS_DOMAIN_ID=7 docker compose ...).
     ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    # Each node is its own host here, so discovery must cross hosts (SUBNET), but only on the `ros`
+    # network, which is internal (below): no machine off it can reach the graph's DDS.
     ROS_AUTOMATIC_DISCOVERY_RANGE: SUBNET
     RMW_IMPLEMENTATION: rmw_fastrtps_cpp
     # Containers share no /dev/shm: UDPv4 only (fastdds/udp_only.xml).
@@ -135,3 +137,6 @@ services:
 networks:
   ros:
     driver: bridge
+    # no route off this network: nothing else can publish efforts to the arm or reset an episode
+    # (and the graph needs nothing from outside)
+    internal: true

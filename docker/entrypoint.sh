@@ -26,6 +26,10 @@ source "$ros_setup"
 # shellcheck disable=SC1090
 source "$ws_setup"
 
+# DDS discovery on this container only unless the caller chose (compose sets SUBNET, on an internal
+# network): as env.sh and the graph launcher do.
+export ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
+
 # The venv sees the distro's rclpy (--system-site-packages); its python and pip come first.
 if [[ -n "${VIRTUAL_ENV:-}" && -d "$VIRTUAL_ENV/bin" ]]; then
   export PATH="$VIRTUAL_ENV/bin:$PATH"

@@ -484,6 +484,12 @@ def test_entrypoint_sources_both_setups_and_runs_the_command(tmp_path):
     result = subprocess.run([str(ENTRYPOINT), "bash", "-c", 'echo "$FROM_WS|$*"; exit 7', "_", "a b", "c"],
                             env=env, capture_output=True, text=True, timeout=30)
     assert result.stdout == "ws:ros|a b c\n" and result.returncode == 7, result
+    # DDS discovery: this container only, unless the caller chose (compose: SUBNET)
+    show = [str(ENTRYPOINT), "bash", "-c", 'echo "$ROS_AUTOMATIC_DISCOVERY_RANGE"']
+    env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+    assert subprocess.run(show, env=env, capture_output=True, text=True, timeout=30).stdout == "LOCALHOST\n"
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    assert subprocess.run(show, env=env, capture_output=True, text=True, timeout=30).stdout == "SUBNET\n"
     env["REGOLITH_WS_SETUP"] = str(tmp_path / "missing.bash")
     result = subprocess.run([str(ENTRYPOINT), "true"], env=env, capture_output=True, text=True, timeout=30)
     assert result.returncode == 1 and "not found" in result.stderr
@@ -555,9 +561,13 @@ def test_compose_network_domain_bags_and_gpu():
     networks = {tuple(s["networks"]) for s in services.values()}
     assert len(networks) == 1 and len(next(iter(networks))) == 1, "all services on one network"
     assert next(iter(networks))[0] in compose["networks"]
-    for key in ("ROS_DOMAIN_ID", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE"):
+    for key in ("ROS_DOMAIN_ID", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         values = {s["environment"][key] for s in services.values()}
         assert len(values) == 1, f"{key} differs between services: {values}"
+    # discovery crosses the containers (SUBNET) only on a network with no route off it
+    discovery = next(iter(services.values()))["environment"]["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    network = compose["networks"][next(iter(networks))[0]]
+    assert discovery == "LOCALHOST" or (discovery == "SUBNET" and network.get("internal") is True), (discovery, network)
     profile = services["simulator"]["environment"]["FASTRTPS_DEFAULT_PROFILES_FILE"]
     image_dir, _, file = profile.rpartition("/")
     copied = {c["dest"]: REPO / c["sources"][0] for c in copy_instructions()}
