@@ -75,7 +75,8 @@ def test_trainer_learns_from_the_graph_checkpoints_resumes_and_the_policy_node_a
 def test_trainer_refuses_a_missing_logdir_and_an_incompatible_checkpoint(env, tmp_path):
     no_logdir = graph("train.yaml", [*SIM, "trainer.preset=debug", "trainer.steps=10", "recorder.enabled=false"], env,
                       timeout=120)
-    assert "parameter logdir is required" in no_logdir.stdout + no_logdir.stderr
+    # refused by the launcher's check, before any node starts
+    assert no_logdir.returncode == 2 and "'logdir' = '' is not allowed: required" in no_logdir.stderr
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "checkpoint.safetensors").write_bytes(b"not a checkpoint")

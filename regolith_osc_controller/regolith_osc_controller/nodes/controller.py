@@ -53,7 +53,8 @@ from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ConfigError, ControllerConfig
 from regolith_osc_controller.osc import (CommandError, Controller, StateError, Status,
                                          matrix_quaternion)
-from regolith_sim.nodes.parameters import declare
+from regolith_osc_controller.nodes.parameters import CONTROLLER
+from regolith_sim.nodes.parameters import declare, init
 
 STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -79,12 +80,12 @@ class ControllerNode(Node):
         self.config = ControllerConfig.from_mapping(values)
         self.controller = Controller(self.config)
         self.joint_names = list(self.config.joint_names)
-        self.follow_tool_geometry = bool(declare(self, "follow_tool_geometry", True))
-        self.command_lockstep = bool(declare(self, "command_lockstep", False))
-        command_rate = declare(self, "command_rate_hz", 50.0)
+        self.follow_tool_geometry = bool(declare(self, "follow_tool_geometry", True, CONTROLLER))
+        self.command_lockstep = bool(declare(self, "command_lockstep", False, CONTROLLER))
+        command_rate = declare(self, "command_rate_hz", 50.0, CONTROLLER)
         self.command_period_ns = int(round(1e9 / command_rate))
-        self.command_wait_timeout = declare(self, "command_wait_timeout", 2.0)
-        self.command_resend_period = declare(self, "command_resend_period", 1.0)
+        self.command_wait_timeout = declare(self, "command_wait_timeout", 2.0, CONTROLLER)
+        self.command_resend_period = declare(self, "command_resend_period", 1.0, CONTROLLER)
         self._pending = None  # [state, q, qd, wall deadline, next resend]: a state waiting for its command
         self._queued: collections.deque[JointState] = collections.deque()  # states behind it
         self._command_stamps: collections.deque[int] = collections.deque(maxlen=64)
@@ -391,7 +392,11 @@ class ControllerNode(Node):
 def main(args=None) -> int:
     # Own signal handling: the stop torque must still go out after SIGINT / SIGTERM, which rclpy's
     # default handlers would prevent by shutting the context down first.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        init(args, signal_handler_options=SignalHandlerOptions.NO)
+    except ValueError as err:  # a missing --params-file, bad ROS arguments
+        print(f"[controller] invalid parameters: {err}", file=sys.stderr, flush=True)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

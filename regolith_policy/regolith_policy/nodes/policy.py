@@ -47,7 +47,8 @@ from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.osc import quaternion_matrix
 from regolith_policy.agents import AgentObservation, CheckpointError, make_agent
 from regolith_sim import panda
-from regolith_sim.nodes.parameters import declare
+from regolith_policy.nodes.parameters import POLICY
+from regolith_sim.nodes.parameters import declare, init
 from regolith_sim.render.camera import default_cameras
 from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
 
@@ -75,7 +76,7 @@ class PolicyNode(Node):
         """`agent`: act through this object instead of the one the parameters name (the ROS-backed
         environment passes its own, see regolith_policy.ros_env)."""
         super().__init__(node_name, **node_options)
-        p = lambda name, default: declare(self, name, default)  # noqa: E731
+        p = lambda name, default: declare(self, name, default, POLICY)  # noqa: E731
         self.mode = parse_mode(p("mode", "adaptive"))
         self.action_dim = ACTION_DIM[self.mode]
         self.period_ns = int(round(1e9 / float(p("control_rate_hz", 50.0))))
@@ -299,7 +300,11 @@ def main(args=None) -> int:
     # Own signal handling, as the controller's: rclpy's default handler shuts the context down while
     # the executor may be taking a message, which can raise out of spin (seen: "Unable to convert
     # call argument") and end the node with an error instead of its report.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        init(args, signal_handler_options=SignalHandlerOptions.NO)
+    except ValueError as err:  # a missing --params-file, bad ROS arguments
+        print(f"[policy] cannot start: {err}", file=sys.stderr, flush=True)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

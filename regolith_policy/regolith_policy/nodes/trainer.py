@@ -36,35 +36,23 @@ DEFAULTS = {"logdir": "", "steps": 10_000, "preset": "debug", "mode": "adaptive"
             "terrain": "", "checkpoint_every": 5_000, "timeout": 60.0, "resume": True, "visual": False}
 
 
-# read by the policy node's code that builds observations and commands (regolith_policy.nodes.policy),
-# and two that every Jazzy node declares
-ACTING = {"use_sim_time", "start_type_description_service", "cameras", "depth_range", "control_rate_hz",
-          "exact_ticks", "joint_names", "base_frame", "translation_scale", "rotation_scale", "kp_min", "kp_max",
-          "zeta_min", "zeta_max", "gain_mapping", "stiffness_scale", "damping_ratio_scale"}
-
-
 def read_parameters() -> tuple[dict, dict]:
     """The trainer's parameters and its DreamerV3 config overrides (parameters config.<section>.<key>),
-    from --ros-args or the graph's parameters file (section trainer)."""
+    from --ros-args or the graph's parameters file (section trainer), each checked by its rule and
+    then together (logdir, preset and config; regolith_sim.nodes.parameters.TRAINER). The policy
+    node's acting parameters are accepted too: its code builds the observations and commands."""
     import rclpy
+
+    from regolith_policy.nodes.parameters import TRAINER
 
     node = rclpy.create_node("trainer", automatically_declare_parameters_from_overrides=True)
     try:
-        values = {}
-        for name, default in DEFAULTS.items():
-            value = node.get_parameter(name).value if node.has_parameter(name) else default
-            try:
-                values[name] = type(default)(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"parameter {name} must be {type(default).__name__}, got {value!r}") from None
-        overrides = {key: param.value for key, param in node.get_parameters_by_prefix("config").items()}
-        unknown = [n for n in node.get_parameters_by_prefix("") if n not in DEFAULTS and n not in ACTING
-                   and not n.startswith("config.")]
-        if unknown:
-            raise ValueError(f"unknown trainer parameters {unknown}; known: {sorted(DEFAULTS)}, "
-                             f"{sorted(ACTING)} and config.<section>.<key>")
+        given = {name: param.value for name, param in node.get_parameters_by_prefix("").items()}
     finally:
         node.destroy_node()
+    checked = TRAINER.validate(given)
+    values = {name: checked.get(name, default) for name, default in DEFAULTS.items()}
+    overrides = {key[len("config."):]: value for key, value in checked.items() if key.startswith("config.")}
     return values, overrides
 
 
@@ -74,7 +62,13 @@ def main(args=None) -> int:
 
     # Own signal handling: a checkpoint must still be written after Ctrl-C, which rclpy's default
     # handler would prevent by shutting the graph connection down mid-step.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    from regolith_sim.nodes.parameters import init
+
+    try:
+        init(args, signal_handler_options=SignalHandlerOptions.NO)
+    except ValueError as err:  # a missing --params-file, bad ROS arguments
+        print(f"[trainer] {err}", file=sys.stderr, flush=True)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -29,14 +29,14 @@ import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from regolith_msgs.msg import Heightfield, ToolGeometry
 from regolith_sim import panda
 from regolith_sim.nodes.conversions import cloud_to_points, stamp_to_ns, tool_mesh_arrays
-from regolith_sim.nodes.parameters import declare
+from regolith_sim.nodes.parameters import DEPTH_CAMERA, declare, init
 from regolith_sim.render import CameraConfig, DepthRenderer, HeightField, NoiseConfig, RendererConfig, default_cameras
 
 STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -83,20 +83,14 @@ def depth_image(depth: np.ndarray, stamp, frame_id: str) -> Image:
 class DepthCameraNode(Node):
     def __init__(self):
         super().__init__("depth_camera")
-        p = lambda name, default: declare(self, name, default)  # noqa: E731
+        p = lambda name, default: declare(self, name, default, DEPTH_CAMERA)  # noqa: E731
         self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
-        if len(self.joint_names) != 7:
-            raise ValueError(f"joint_names needs 7 names, got {self.joint_names}")
         self.world_frame = p("world_frame", "world")
         self.flange_frame = p("flange_frame", panda.FLANGE_LINK)
         rate = float(p("rate", 50.0))
-        if not rate >= 0.0:
-            raise ValueError(f"rate must be >= 0 Hz (0: every joint state), got {rate}")
         self.period_ns = round(1e9 / rate) if rate > 0 else 0
         self.cloud_wait = float(p("cloud_wait", 0.0))
         self.resend_period = float(p("resend_period", 1.0))
-        if not self.cloud_wait >= 0.0:
-            raise ValueError(f"cloud_wait must be >= 0 s, got {self.cloud_wait}")
         width, height = int(p("width", 128)), int(p("height", 128))
         noise = NoiseConfig(depth_coefficient=float(p("noise.depth_coefficient", 0.0)),
                             dropout=float(p("noise.dropout", 0.0)), seed=int(p("noise.seed", 0)))
@@ -145,13 +139,15 @@ class DepthCameraNode(Node):
             values = {}
             for key in ("position", "look_at", "up"):
                 required = name not in defaults and key != "up"
-                default = Parameter.Type.DOUBLE_ARRAY if required else [float(v) for v in getattr(base, key)]
-                value = self.declare_parameter(f"{name}.{key}", default).value
+                default = None if required else [float(v) for v in getattr(base, key)]
+                # any type: the rule checks it (and takes [1, 0, 0.5] for floats)
+                value = self.declare_parameter(f"{name}.{key}", default,
+                                               ParameterDescriptor(dynamic_typing=True)).value
                 if value is None:
                     raise ValueError(f"camera {name!r} is not a default camera: set {name}.{key}")
-                values[key] = tuple(float(v) for v in value)
+                values[key] = tuple(DEPTH_CAMERA.value(f"{name}.{key}", value))
             for key in ("fov_deg", "near", "far", "fx", "fy", "cx", "cy"):
-                values[key] = declare(self, f"{name}.{key}", float(getattr(base, key)))
+                values[key] = declare(self, f"{name}.{key}", float(getattr(base, key)), DEPTH_CAMERA)
             configs.append(CameraConfig(name=name, width=width, height=height, **values))
         return tuple(configs)
 
@@ -308,7 +304,11 @@ class DepthCameraNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    try:
+        init(args)
+    except ValueError as err:  # a missing --params-file, bad ROS arguments
+        print(f"[depth_camera] invalid parameters: {err}", file=sys.stderr, flush=True)
+        return 2
     node = None
     try:
         try:

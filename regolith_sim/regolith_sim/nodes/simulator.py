@@ -42,7 +42,7 @@ from regolith_msgs.srv import ResetEpisode
 from regolith_sim import panda
 from regolith_sim.granular import GranularConfig
 from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
-from regolith_sim.nodes.parameters import declare
+from regolith_sim.nodes.parameters import SIMULATOR, declare, init
 from regolith_sim.simulation import SimConfig
 from regolith_sim.task import METRIC_NAMES, REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
 
@@ -59,16 +59,14 @@ def ns_to_stamp(t_ns: int):
 class SimulatorNode(Node):
     def __init__(self):
         super().__init__("simulator")
-        p = lambda name, default: declare(self, name, default)  # noqa: E731
+        # every value checked by its rule (regolith_sim.nodes.parameters) as it is declared, before
+        # the task is built and long before anything waits for the graph
+        p = lambda name, default: declare(self, name, default, SIMULATOR)  # noqa: E731
         self.mode = p("mode", "lockstep")
-        if self.mode not in ("lockstep", "free_running"):
-            raise ValueError(f"parameter mode must be 'lockstep' or 'free_running', got {self.mode!r}")
         self.real_time_factor = float(p("real_time_factor", 1.0))
         self.command_timeout = float(p("command_timeout", 2.0))
         self.hold_damping = float(p("hold_damping", 5.0))
         self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
-        if len(self.joint_names) != 7:
-            raise ValueError(f"joint_names needs 7 names, got {self.joint_names}")
         self.frame_id = p("frame_id", "world")
         self.flange_frame = p("flange_frame", panda.FLANGE_LINK)
         self.episodes_to_run = int(p("episodes", 0))  # 0: until shut down
@@ -435,7 +433,11 @@ def main(args=None):
     # context down at once, while this thread may be publishing or a reset callback still running
     # (the simulator died with SIGSEGV on SIGINT once in a clean CI run). A stop request ends the
     # physics loop at the next step; the context goes last.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        init(args, signal_handler_options=SignalHandlerOptions.NO)
+    except ValueError as err:  # a missing --params-file, bad ROS arguments
+        print(f"[simulator] invalid parameters: {err}", flush=True)
+        return 2
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

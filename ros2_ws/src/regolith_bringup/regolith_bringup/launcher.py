@@ -23,8 +23,17 @@ __node:=<name> --params-file <generated file>`: the real ros2 on a native instal
 `ros2` otherwise, so every node starts exactly as a user would start it by hand. Ctrl-C (SIGINT) or
 SIGTERM stops the graph cleanly: SIGINT to each node in stop order, then SIGTERM, then SIGKILL after
 grace periods. A node that exits with code 2 (the project's nodes do on bad parameters or a bad
-checkpoint) stops the whole graph; one that dies otherwise leaves the rest running. Node output is
-prefixed with the node's name. A file may start with `extends: <other
+checkpoint) stops the whole graph, and the graph then exits with 2 too; one that dies otherwise
+leaves the rest running; when every node has exited the graph ends. Node output is prefixed with the
+node's name.
+
+Before anything starts, every parameter of every enabled node of the project is checked against its
+node's rules (regolith_sim.nodes.parameters: unknown names, types, ranges, choices): a bad one is
+reported in one line and the launcher exits with 2. DDS discovery stays on this machine
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless ROS_AUTOMATIC_DISCOVERY_RANGE is set: set it to
+SUBNET to run nodes on several hosts. A recorder with `output: ""` records to a timestamped
+rosbag2_<date-time> folder in the working directory, as `ros2 bag record` does; the launcher names
+it, and removes it again if nothing was simulated (no /clock message: a graph that aborted). A file may start with `extends: <other
 file>` (relative to it): its mappings are laid over that file's, e.g. config/train.yaml over graph.yaml.
 """
 
@@ -43,6 +52,15 @@ from pathlib import Path
 import yaml
 
 CONFIG_ERROR_EXIT = 2  # what the project's nodes exit with on bad parameters or a bad checkpoint
+# (package, executable) -> module and name of the node's parameter rules (regolith_sim.nodes.parameters)
+NODE_RULES = {
+    ("regolith_sim", "simulator"): ("regolith_sim.nodes.parameters", "SIMULATOR"),
+    ("regolith_sim", "depth_camera"): ("regolith_sim.nodes.parameters", "DEPTH_CAMERA"),
+    ("regolith_osc_controller", "controller"): ("regolith_osc_controller.nodes.parameters", "CONTROLLER"),
+    ("regolith_policy", "policy"): ("regolith_policy.nodes.parameters", "POLICY"),
+    ("regolith_policy", "trainer"): ("regolith_policy.nodes.parameters", "TRAINER"),
+    ("regolith_bringup", "recorder"): ("regolith_bringup.nodes.recorder", "RECORDER"),
+}
 DEFAULT_STOP_ORDER = ["policy", "controller", "depth_camera", "simulator", "recorder"]
 
 
@@ -91,9 +109,16 @@ def load_config(path: Path, overrides: dict | None = None) -> dict:
 
 
 def parameters_file(config: dict, directory: Path) -> Path:
-    """One ROS 2 parameters file with a section per node (node_name: ros__parameters: ...). The
-    simulator is told how many enabled nodes listen to its joint states (graph.state_listeners), so
-    it starts only once all of them, the recorder included, are there (and the policy's commands)."""
+    """One ROS 2 parameters file with a section per node (node_name: ros__parameters: ...)."""
+    path = directory / "graph_parameters.yaml"
+    path.write_text(yaml.safe_dump(node_sections(config), sort_keys=False))
+    return path
+
+
+def node_sections(config: dict) -> dict:
+    """{node_name: {ros__parameters: ...}}. The simulator is told how many enabled nodes listen to
+    its joint states (graph.state_listeners), so it starts only once all of them, the recorder
+    included, are there (and the policy's commands)."""
     graph = config.get("graph", {})
     listeners = [n for n in graph.get("state_listeners", []) if config["nodes"].get(n, {}).get("enabled", True)
                  and n in config["nodes"]]
@@ -109,15 +134,72 @@ def parameters_file(config: dict, directory: Path) -> Path:
                 params.setdefault("recorder_node", "recorder")  # the launcher names each node by its key
             params.setdefault("wait_for_policy", any(n in listeners for n in graph.get("command_sources", ["policy"])))
         sections[name] = {"ros__parameters": params}
-    path = directory / "graph_parameters.yaml"
-    path.write_text(yaml.safe_dump(sections, sort_keys=False))
-    return path
+    return sections
+
+
+def check_parameters(config: dict) -> None:
+    """Every parameter of every enabled node of the project's, as the node would get it, checked
+    against that node's rules before anything starts (nodes of other packages are not checked)."""
+    import importlib
+
+    from regolith_sim.nodes.parameters import ParameterError
+
+    sections = node_sections(config)
+    errors = []
+    for name, node in config["nodes"].items():
+        where = NODE_RULES.get((node["package"], node["executable"]))
+        if where is None or not node.get("enabled", True):
+            continue
+        rules = getattr(importlib.import_module(where[0]), where[1])
+        try:
+            rules.validate(sections[name]["ros__parameters"])
+        except ParameterError as err:
+            errors.append(f"{name}: {err}")
+    if errors:
+        raise ConfigError("\n[graph] ".join(errors))
+
+
+def is_recorder(node: dict) -> bool:
+    return (node.get("package"), node.get("executable")) == ("regolith_bringup", "recorder")
+
+
+def name_bags(config: dict) -> list[Path]:
+    """Each enabled recorder with output "" gets the timestamped folder it would have chosen itself,
+    as an absolute path, so that the launcher knows where its bag is; returns those paths."""
+    from regolith_bringup.nodes.recorder import default_bag_name
+
+    named = []
+    for node in config["nodes"].values():
+        params = node.setdefault("parameters", {}) if is_recorder(node) and node.get("enabled", True) else None
+        if params is not None and not params.get("output"):
+            params["output"] = str(Path(default_bag_name()).resolve())
+            named.append(Path(params["output"]))
+    return named
+
+
+def remove_if_nothing_simulated(bag: Path, log) -> None:
+    """A bag the launcher named and that holds no /clock message (the graph aborted before the
+    simulator stepped) is removed instead of left in the working directory."""
+    import shutil
+
+    try:
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    except (OSError, KeyError, TypeError, yaml.YAMLError):
+        return  # not closed properly (or never made): nothing to judge it by, left alone
+    if counts.get("/clock", 0) == 0:
+        shutil.rmtree(bag, ignore_errors=True)
+        log(f"[graph] removed {bag}: nothing was simulated (no /clock message)")
 
 
 def node_environment() -> dict:
     """The nodes' environment: this one, unbuffered, and with the package's Fast DDS profile
     (config/fastdds.xml: faster discovery at start-up) unless a profile is chosen already."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # DDS discovery on this machine only unless the user chose (SUBNET: several hosts): otherwise any
+    # host on the subnet with the same domain id could publish efforts to the arm or reset it
+    if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     if not env.get("FASTRTPS_DEFAULT_PROFILES_FILE") and not env.get("FASTDDS_DEFAULT_PROFILES_FILE"):
         try:
             from ament_index_python.packages import get_package_share_directory
@@ -157,9 +239,12 @@ class Graph:
             self.log(f"[{name}] {line.decode(errors='replace').rstrip()}")
 
     def wait(self, stop: threading.Event) -> str | None:
-        """Until a required node exits, any node fails, or stop is set; returns why."""
+        """Until a required node exits, a node refuses its configuration, every node has exited, or
+        stop is set; returns why."""
         required = set(self.config.get("graph", {}).get("required", ["simulator"]))
         while not stop.is_set():
+            if all(proc.poll() is not None for proc in self.procs.values()):
+                return "every node has exited"
             for name, proc in self.procs.items():
                 rc = proc.poll()
                 if rc is None:
@@ -201,6 +286,12 @@ class Graph:
 
 def run(config_path: Path, overrides: dict | None = None, log=print) -> int:
     config = load_config(config_path, overrides)
+    check_parameters(config)
+    bags = name_bags(config)
+    env = node_environment()
+    log(f"[graph] DDS discovery: {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+        + (" (this machine only; ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET for several hosts)"
+           if env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" else ""))
     graph = Graph(config, log)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -213,6 +304,10 @@ def run(config_path: Path, overrides: dict | None = None, log=print) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     log(f"[graph] stopped: " + ", ".join(f"{n} rc={c}" for n, c in codes.items()))
+    for bag in bags:
+        remove_if_nothing_simulated(bag, log)
+    if CONFIG_ERROR_EXIT in codes.values():
+        return CONFIG_ERROR_EXIT  # a node refused its configuration: as the node itself says
     return 0 if all(c in (0, -signal.SIGINT, 130) for c in codes.values()) else 1
 
 
@@ -224,7 +319,11 @@ def parse_overrides(items: list[str]) -> dict:
         node, dot, param = key.partition(".")
         if not sep or not dot:
             raise ConfigError(f"override {item!r} is not node.param=value")
-        out.setdefault(node, {})[param] = yaml.safe_load(value)
+        try:
+            out.setdefault(node, {})[param] = yaml.safe_load(value)
+        except yaml.YAMLError as err:
+            problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+            raise ConfigError(f"override {item!r}: the value {value!r} is not YAML ({problem})") from None
     return out
 
 

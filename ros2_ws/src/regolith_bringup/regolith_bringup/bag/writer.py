@@ -101,7 +101,10 @@ class BagWriter:
             if not os.path.isdir(self.directory) or os.listdir(self.directory):
                 raise BagError(f"Output folder '{directory}' already exists.")
         else:
-            os.makedirs(self.directory)
+            try:
+                os.makedirs(self.directory)
+            except OSError as e:
+                raise BagError(f"cannot create output folder '{directory}': {e.strerror}") from None
         self.name = os.path.basename(os.path.normpath(self.directory))
         self.relative_path = f'{self.name}_0.mcap'
         self.path = os.path.join(self.directory, self.relative_path)

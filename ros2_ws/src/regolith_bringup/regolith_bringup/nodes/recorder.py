@@ -39,6 +39,8 @@ from typing import Dict, List, Optional
 from regolith_bringup.bag import BagError, BagWriter
 from regolith_bringup.bag import qos as bag_qos
 from regolith_bringup.bag.writer import STORAGE_PRESETS
+from regolith_sim.nodes.parameters import (Check, Choice, Flag, Items, NodeRules, Number, ParameterError, Text,
+                                           new_directory, positive, regex)
 
 RECORD_QUEUE_DEPTH = 1000   # per-topic DDS reader queue; far more than any burst the graph makes
 RECORD_BATCH_S = 0.01       # pause after a recording callback (see the module doc); 10 ms of the
@@ -294,6 +296,40 @@ PARAMETERS = {
 }
 
 
+CONFIG_ERROR_EXIT = 2  # as the project's other nodes on a bad parameter
+
+
+def _custom_data(value):
+    return Items(Text(r'[^=]+=.*', 'key=value'))(value)
+
+
+_topics = Items(Text(r'\S+', 'a topic name'), what='a list of topic names')
+# The rules of PARAMETERS' values (regolith_sim.nodes.parameters), checked before any file is made.
+RECORDER = NodeRules('recorder', {
+    'output': new_directory,
+    'topics': _topics,
+    'all_topics': Flag(),
+    'all': Flag(),
+    'regex': regex,
+    'exclude_regex': regex,
+    'exclude_topics': _topics,
+    'include_hidden_topics': Flag(),
+    'no_discovery': Flag(),
+    'polling_interval': Number(1, integer=True, note='ms'),
+    'storage_preset_profile': Choice(*STORAGE_PRESETS),
+    'flush_interval': positive,
+    'custom_data': Check(_custom_data, 'a list of key=value strings'),
+})
+
+
+def _check_parameters(node) -> Optional[str]:
+    try:
+        RECORDER.validate({name: p.value for name, p in node.get_parameters_by_prefix('').items()})
+    except ParameterError as e:
+        return str(e)
+    return None
+
+
 def _apply_parameters(node, args: argparse.Namespace, defaults: argparse.Namespace) -> None:
     for param, attr in PARAMETERS.items():
         if not node.has_parameter(param):
@@ -323,10 +359,16 @@ def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None,
     def on_signal(signum, frame):
         stop.set()
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    from regolith_sim.nodes.parameters import init
+
     context = rclpy.Context()
-    rclpy.init(args=(['--ros-args'] + list(ros_args)) if ros_args else [],
-               context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        init((['--ros-args'] + list(ros_args)) if ros_args else [], context=context,
+             signal_handler_options=SignalHandlerOptions.NO)
+    except ValueError as e:  # a missing --params-file, bad ROS arguments
+        print(f'[recorder] invalid parameters: {e}', file=sys.stderr, flush=True)
+        return CONFIG_ERROR_EXIT
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         overrides = [Parameter('use_sim_time', value=True)] if args.use_sim_time else []
         node = rclpy.create_node(args.node_name, context=context, parameter_overrides=overrides,
@@ -334,6 +376,12 @@ def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None,
                                  start_parameter_services=False)
         try:
             if defaults is not None:
+                # every ROS parameter by its rule (regolith_sim.nodes.parameters), before any file
+                error = _check_parameters(node)
+                if error:
+                    print(f'[recorder] invalid parameters: {error}', file=sys.stderr, flush=True)
+                    node.destroy_node()
+                    return CONFIG_ERROR_EXIT
                 _apply_parameters(node, args, defaults)
             error = _check_args(args)
             if error:

@@ -1,0 +1,43 @@
+"""The controller node's parameter rules (regolith_sim.nodes.parameters): every ControllerConfig
+field, checked by the config itself (types, lengths, ranges, and together: kp_min <= kp_max, ...),
+plus the node's own lockstep parameters. ACTION_MAP names the fields that map actions to commands,
+which the policy node declares too."""
+
+from __future__ import annotations
+
+from regolith_osc_controller.config import ConfigError, ControllerConfig
+from regolith_sim.nodes.parameters import Disallowed, Flag, NodeRules, ParameterError, positive
+
+ACTION_MAP = ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max", "gain_mapping",
+              "stiffness_scale", "damping_ratio_scale")
+FIELDS = tuple(ControllerConfig().to_mapping())
+
+
+def config_field(name: str):
+    """A rule for one ControllerConfig field: what the config accepts for it, the rest at defaults."""
+    def check(value):
+        try:
+            return ControllerConfig.from_mapping({name: value}).to_mapping()[name]
+        except ConfigError as err:
+            raise Disallowed(f"what ControllerConfig allows ({err})") from None
+    check.allowed = "what regolith_osc_controller.config.ControllerConfig allows"
+    return check
+
+
+def check_config(values: dict, names=FIELDS) -> None:
+    """The given fields of `names` together, as one ControllerConfig (the rest at defaults)."""
+    given = {k: v for k, v in values.items() if k in names}
+    try:
+        ControllerConfig.from_mapping(given)
+    except ConfigError as err:
+        raise ParameterError(", ".join(sorted(given)), "...", f"not allowed together: {err}") from None
+
+
+CONTROLLER = NodeRules("controller", {
+    **{name: config_field(name) for name in FIELDS},
+    "follow_tool_geometry": Flag(),
+    "command_lockstep": Flag(),
+    "command_rate_hz": positive,
+    "command_wait_timeout": positive,
+    "command_resend_period": positive,
+}, check=check_config)

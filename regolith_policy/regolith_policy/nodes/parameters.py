@@ -1,0 +1,95 @@
+"""The policy and trainer nodes' parameter rules (regolith_sim.nodes.parameters)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+
+from regolith_osc_controller.nodes.parameters import ACTION_MAP, check_config, config_field
+from regolith_sim.nodes.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text,
+                                           anything, finite, frame, identifiers, integer, joint_names, message,
+                                           name, non_negative, positive, terrain, tool)
+
+AGENTS = ("scripted", "random", "dreamer")  # regolith_policy.agents.AGENT_KINDS (not imported: torch)
+MODES = Choice("ik", "osc-part", "adaptive")
+
+
+def _depth_range(value):
+    low, high = Items(non_negative, length=2)(value)
+    if not low < high:
+        raise ValueError("")
+    return [low, high]
+
+
+ACTING = {  # what builds observations and commands (the policy node's code, the trainer's too)
+    "control_rate_hz": positive,
+    "exact_ticks": Flag(),
+    "joint_names": joint_names,
+    "base_frame": frame,
+    "cameras": identifiers,
+    "depth_range": Check(_depth_range, "[near, far] metres with 0 <= near < far"),
+    **{n: config_field(n) for n in ACTION_MAP},
+}
+
+
+def _check_policy(values: dict) -> None:
+    check_config(values, ACTION_MAP)
+    if values.get("agent") == "dreamer":
+        path = values.get("checkpoint", "")
+        if not path or not os.path.isfile(os.path.expanduser(path)):
+            raise ParameterError("checkpoint", path, "agent 'dreamer' needs an existing checkpoint file")
+
+
+POLICY = NodeRules("policy", {
+    "mode": MODES,
+    "agent": Choice(*AGENTS),
+    "checkpoint": Text(),
+    "pile_center": Items(finite, length=2, what="2 finite numbers (x, y)"),
+    "pile_top": finite,
+    "seed": integer,
+    "cpu_low_precision": Flag(),
+    **ACTING,
+}, check=_check_policy)
+
+
+def _dreamer_config():
+    """regolith_policy.dreamer.config without its package, whose __init__ imports torch (seconds):
+    the presets and make_config need only the standard library."""
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "dreamer", "config.py")
+    spec = importlib.util.spec_from_file_location("_regolith_dreamer_config", path)
+    if spec.name not in sys.modules:
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # its dataclasses look their module up by name
+        spec.loader.exec_module(module)
+    return sys.modules[spec.name]
+
+
+def _check_trainer(values: dict) -> None:
+    if not values.get("logdir"):
+        raise ParameterError("logdir", values.get("logdir", ""), "required: where checkpoints, logs and the curve go")
+    overrides = {k[len("config."):]: v for k, v in values.items() if k.startswith("config.")}
+    try:  # as the trainer calls it: section.key overrides of the preset
+        _dreamer_config().make_config(values.get("preset", "debug"), overrides, run__envs=1)
+    except (KeyError, ValueError, TypeError) as err:
+        text = message(err)
+        bad = [k for k in overrides if k in text]
+        key, value = (f"config.{bad[0]}", overrides[bad[0]]) if bad else ("preset", values.get("preset", "debug"))
+        raise ParameterError(key, value, text) from None
+    check_config(values, ACTION_MAP)
+
+
+TRAINER = NodeRules("trainer", {
+    "logdir": Text(),
+    "steps": Number(1, integer=True),
+    "preset": name,
+    "mode": MODES,
+    "seed": Number(integer=True, note="< 0: the simulator draws each episode's"),
+    "tool": tool,
+    "terrain": terrain,
+    "checkpoint_every": Number(0, integer=True, note="0: only at the end"),
+    "timeout": positive,
+    "resume": Flag(),
+    "visual": Flag(),
+    **ACTING,
+}, patterns={"config.*": anything}, check=_check_trainer)
