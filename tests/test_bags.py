@@ -463,6 +463,103 @@ def test_corrupted_byte_range_yields_every_message_before_the_damage(tmp_path):
     assert 'fails its CRC check' in result.stderr
 
 
+def _two_topic_bag(path: Path, compression: str, n: int = 900) -> list:
+    """Many small chunks, two interleaved topics; returns the messages (our reader, intact)."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    with BagWriter(str(path), chunk_size=4000, compression=compression) as writer:
+        for topic in ('/text', '/other'):
+            writer.add_topic(topic, 'std_msgs/msg/String', offered_qos_profiles=[bag_qos.make_profile()])
+        for i in range(n):
+            text = f'message {i:05d} ' + ''.join(chr(65 + (i * k) % 26) for k in range(40))
+            writer.write('/other' if i % 3 == 0 else '/text', serialize_message(String(data=text)),
+                         1_000_000_000 + i * 1000)
+    return list(BagReader(str(path)))
+
+
+def _flip(data: bytearray, start: int, n: int = 64) -> None:
+    for i in range(start, start + n):
+        data[i] ^= 0xFF
+
+
+# where 64 flipped bytes land (issue 24: mid-file); each case's chunk index is read before the damage
+DAMAGE = {
+    'mid-file': lambda data, chunks: [len(data) // 2],
+    'a chunk header (its length)': lambda data, chunks: [chunks[len(chunks) // 2].chunk_start_offset],
+    'the first chunk (the channels)': lambda data, chunks: [chunks[0].chunk_start_offset + 30],
+    'two chunks': lambda data, chunks: [chunks[3].chunk_start_offset + 100, chunks[-3].chunk_start_offset + 100],
+    'a chunk and the summary (no index)': lambda data, chunks: [chunks[5].chunk_start_offset + 100, len(data) - 200],
+}
+
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+@pytest.mark.parametrize('where', list(DAMAGE))
+def test_reindex_skips_damaged_chunks_recovers_every_intact_one_and_says_what_was_lost(tmp_path, where,
+                                                                                         compression):
+    original = _two_topic_bag(tmp_path / 'bag', compression)
+    mcap_path = tmp_path / 'bag' / 'bag_0.mcap'
+    chunks = _chunk_indexes(mcap_path)
+    data = bytearray(mcap_path.read_bytes())
+    starts = DAMAGE[where](data, chunks)
+    for start in starts:
+        _flip(data, start)
+    mcap_path.write_bytes(bytes(data))
+    hit = [c for c in chunks if any(c.chunk_start_offset < s + 64 and s < c.chunk_start_offset + c.chunk_length
+                                    for s in starts)]
+    assert hit
+    lost = [m for m in original if any(c.message_start_time <= m.log_time <= c.message_end_time for c in hit)]
+    kept = [m for m in original if m not in lost]
+
+    result = bag.reindex(str(tmp_path / 'bag'))
+    check = result.verification
+    # every message of every intact chunk, in order, byte for byte: the damaged chunks' only are gone
+    repaired = BagReader(str(tmp_path / 'bag'))
+    assert list(repaired) == kept and repaired.problem is None
+    assert result.metadata['message_count'] == len(kept)
+    # exactly what was lost, per topic, against the bag's own totals (its summary, or metadata.yaml)
+    by_topic = {t: sum(m.topic == t for m in lost) for t in ('/text', '/other')}
+    assert check.lost == {t: n for t, n in by_topic.items() if n}
+    assert f'read {len(kept)} of {len(original)} message(s); lost {len(lost)}: ' in check.lines()[-1]
+    assert len(check.damage) == len(hit)
+    if 'summary' not in where:  # the chunk index says what each skipped range held
+        for i, c in enumerate(hit):
+            counts = {t: sum(c.message_start_time <= m.log_time <= c.message_end_time for m in lost if m.topic == t)
+                      for t in ('/text', '/other')}
+            assert [x.counts for x in check.lost_chunks[i]] == [{t: n for t, n in counts.items() if n}]
+    # the damaged original is kept beside it; independent readers open the repaired bag
+    assert (tmp_path / 'bag' / 'bag_0.mcap.damaged').read_bytes() == bytes(data)
+    from rosbags.highlevel import AnyReader
+    with AnyReader([tmp_path / 'bag']) as r:
+        assert r.message_count == len(kept)
+
+
+def test_info_verifies_a_bag_and_the_reindexed_one_plays(tmp_path, ros_env):
+    original = _two_topic_bag(tmp_path / 'bag', 'none')
+    mcap_path = tmp_path / 'bag' / 'bag_0.mcap'
+    data = bytearray(mcap_path.read_bytes())
+    _flip(data, len(data) // 2)
+    mcap_path.write_bytes(bytes(data))
+    env = dict(ros_env, ROS2_PIP_CLI_FORCE='1')
+
+    def ros2(*args):
+        return subprocess.run([ROS2, 'bag', *args], capture_output=True, text=True, timeout=60, env=env)
+
+    plain = ros2('info', str(tmp_path / 'bag'))  # trusts metadata.yaml, as the real one does
+    assert plain.returncode == 0 and f'Messages:          {len(original)}' in plain.stdout
+    verified = ros2('info', '--verify', str(tmp_path / 'bag'))
+    assert verified.returncode == 1 and 'fails its CRC check' in verified.stderr, verified.stderr
+    assert re.search(r'it held the chunk at byte \d+, log times .*: /other \d+, /text \d+', verified.stderr)
+    refused = ros2('play', str(tmp_path / 'bag'))
+    assert refused.returncode == 1 and 'damaged' in refused.stderr
+    reindexed = ros2('reindex', str(tmp_path / 'bag'))
+    assert reindexed.returncode == 0 and re.search(r'lost \d+: /other \d+, /text \d+', reindexed.stdout)
+    assert 'the damaged original is' in reindexed.stderr
+    count = int(re.search(r'Reindexed .*: (\d+) message', reindexed.stdout).group(1))
+    assert ros2('info', '--verify', str(tmp_path / 'bag')).returncode == 0
+    played = ros2('play', str(tmp_path / 'bag'))
+    assert played.returncode == 0 and f'Played {count} message(s)' in played.stdout + played.stderr
+
+
 def test_recorder_killed_mid_run_leaves_a_readable_bag(tmp_path, ros_env, processes):
     import mcap.stream_reader
     from mcap.records import Channel, Message

@@ -93,6 +93,9 @@ def _info_args(parser):
                         help='Only display topic names.')
     parser.add_argument('-v', '--verbose', action='store_true',
                         help='Display the size contribution of each topic (scans the bag)')
+    parser.add_argument('--verify', action='store_true',
+                        help='(regolith) Read every record and check every CRC; say what is damaged '
+                             'and what it held; exit code 1 if anything is')
 
 
 def _info(args):
@@ -113,6 +116,8 @@ def _info(args):
             print(f'[WARN] [ros2bag]: {scan.problem}', file=sys.stderr)
     except bag.BagError as e:
         return f'[ERROR] [ros2bag]: {e}'
+    if args.verify:
+        return _verify(args.bag_path)
     if args.topic_name:
         for topic in md.topics_from_metadata(metadata):
             if not md.is_service_event_topic(topic.name, topic.type):
@@ -120,6 +125,20 @@ def _info(args):
         return 0
     print(md.format_bag_info(metadata, reader.bag_size, verbose=args.verbose,
                              topic_sizes=scan.sizes if scan is not None else None))
+    return 0
+
+
+def _verify(path):
+    recovery = _import('regolith_bringup.bag.recovery')
+    check = recovery.verify(path)
+    lines = check.lines()
+    if check.damaged:
+        for line in lines[:-1]:
+            print(f'[WARN] [ros2bag]: {line}', file=sys.stderr)
+        print(f"[ERROR] [ros2bag]: {path} is damaged: {lines[-1]}; `ros2 bag reindex` recovers every "
+              'intact chunk', file=sys.stderr)
+        return 1
+    print(f'Verified {path}: every chunk and summary passes its CRC check; {lines[-1]}')
     return 0
 
 
@@ -139,11 +158,17 @@ def _reindex_args(parser):
 def _reindex(args):
     bag = _import('regolith_bringup.bag')
     try:
-        meta = bag.reindex(args.bag_path)
+        result = bag.reindex(args.bag_path)
     except bag.BagError as e:
         return f'[ERROR] [ros2bag]: {e}'
+    meta, check = result.metadata, result.verification
+    for line in check.lines()[:-1]:
+        print(f'[WARN] [ros2bag]: {line}', file=sys.stderr)
+    for kept in result.kept:
+        print(f'[WARN] [ros2bag]: rewrote {kept[:-len(".damaged")]} with what was recovered; the damaged '
+              f'original is {kept}', file=sys.stderr)
     print(f"Reindexed {args.bag_path}: {meta['message_count']} message(s) on "
-          f"{len(meta['topics_with_message_count'])} topic(s)")
+          f"{len(meta['topics_with_message_count'])} topic(s)" + (f"; {check.lines()[-1]}" if check.damaged else ''))
     return 0
 
 

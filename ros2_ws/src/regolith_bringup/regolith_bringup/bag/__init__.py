@@ -7,6 +7,8 @@ Importing this package does not import ROS (rclpy is only needed by the recorder
 and qos.profile_to_rclpy / profile_from_rclpy).
 """
 
+from typing import List, NamedTuple
+
 from .errors import BagCorruptError, BagError
 from .metadata import TopicInfo, format_bag_info, write_metadata_file
 from .reader import BagMessage, BagReader, ScanResult
@@ -16,35 +18,55 @@ from .writer import BagWriter
 __all__ = [
     'BagCorruptError', 'BagError', 'BagMessage', 'BagReader', 'BagWriter', 'ScanResult',
     'TopicInfo', 'format_bag_info', 'message_definition', 'normalize_type_name', 'type_hash',
-    'write_metadata_file', 'reindex',
+    'write_metadata_file', 'reindex', 'Reindexed',
 ]
 
 
-def reindex(path: str) -> dict:
-    """Rebuild a bag directory's metadata.yaml from its .mcap files (what `ros2 bag reindex`
-    does) and return the metadata. Damage is tolerated: the metadata covers what is readable.
+class Reindexed(NamedTuple):
+    metadata: dict          # what metadata.yaml now says
+    verification: object    # recovery.Verification: what was read, skipped and lost
+    kept: List[str]         # damaged originals, kept beside their repaired files
 
-    Beyond rosbag2: a file without an MCAP summary (a recorder killed mid-run, a truncated copy)
-    is also rewritten with the messages that can be read plus a proper summary, so that readers
-    that insist on a complete file (rosbags, Foxglove, mcap) open it too.
+
+def reindex(path: str) -> Reindexed:
+    """Rebuild a bag directory's metadata.yaml from its .mcap files (what `ros2 bag reindex`
+    does). Damage is tolerated: the metadata covers what is readable.
+
+    Beyond rosbag2: a damaged file is read with recovery (a damaged chunk is skipped, every intact
+    chunk after it read) and rewritten with what was recovered, so that the bag plays; the
+    original is kept as <file>.damaged. A file without an MCAP summary (a recorder killed mid-run,
+    a truncated copy) is rewritten too, with a proper summary, so that readers that insist on a
+    complete file (rosbags, Foxglove, mcap) open it. The result's verification says what was lost,
+    against the bag's own totals (its MCAP summaries, or the metadata.yaml it had).
     """
     import os
     from . import metadata as md
     from .reader import read_summary
+    from .recovery import verify
     from .writer import finalize_mcap
     if not os.path.isdir(path):
         raise BagError(f"'{path}' is not a bag directory")
     meta_path = os.path.join(path, md.METADATA_FILENAME)
     had = os.path.exists(meta_path)
+    claimed = None
     if had:
+        try:
+            claimed = {t.name: t.message_count for t in md.topics_from_metadata(md.read_metadata_file(path))}
+        except (ValueError, KeyError, TypeError):
+            claimed = None  # a damaged metadata.yaml claims nothing
         os.replace(meta_path, meta_path + '.bak')  # read the files as they are, not as claimed
     try:
-        reader = BagReader(path, strict=False, warn=False)
-        scan = reader.scan()
+        check = verify(path, claimed)
+        scan = check.scan
         meta = md.build_metadata(scan.topics, scan.per_file,
                                  distro=scan.distro or os.environ.get('ROS_DISTRO', ''))
-        for f in reader.files:
-            if read_summary(f) is None:
+        damaged = {r.path for r in check.damage} | ({f for f in check.files} if check.unattributed else set())
+        kept = []
+        for f in check.files:
+            if f in damaged:
+                finalize_mcap(f, meta, keep=f + '.damaged')
+                kept.append(f + '.damaged')
+            elif read_summary(f) is None:
                 finalize_mcap(f, meta)
         md.write_metadata_file(path, meta)
     except BaseException:
@@ -53,4 +75,4 @@ def reindex(path: str) -> dict:
         raise
     if had:
         os.unlink(meta_path + '.bak')
-    return meta
+    return Reindexed(meta, check, kept)

@@ -101,6 +101,17 @@ class _Damage(Exception):
         self.kind, self.offset, self.reason = kind, offset, reason
 
 
+@dataclass
+class DamagedRange:
+    """Bytes [start, end) of a file that recovery skipped (end = the next intact chunk, or the
+    file's size when none came after: final), and why."""
+    path: str
+    start: int
+    end: int
+    reason: str
+    final: bool = False
+
+
 # --- low-level parsing -----------------------------------------------------------------------
 
 def _u16(buf, pos, end):
@@ -219,63 +230,131 @@ class _FileScan:
     def __init__(self, path: str):
         self.path = path
         self.offset = 0
+        self._known: Optional[List[int]] = None
 
-    def items(self, mm, size: int) -> Iterator[tuple]:
+    def items(self, mm, size: int, damage: Optional[List['DamagedRange']] = None,
+              chunk_offsets: Iterable[int] = ()) -> Iterator[tuple]:
+        """The items (class doc). With a `damage` list (recovery), a damaged record does not end
+        the scan: it is noted there and the scan goes on at the next intact chunk (its CRC checked),
+        found through `chunk_offsets` (the summary's chunk index) or by searching the bytes."""
         if size < len(MAGIC) and MAGIC.startswith(bytes(mm[:size])):
             raise _Damage('truncated', 0, 'the file ends inside the MCAP magic bytes')
         if mm[:len(MAGIC)] != MAGIC:
             raise _Damage('corrupt', 0, 'not an MCAP file (bad magic bytes)')
         off = len(MAGIC)
         first = True
+        known = sorted(chunk_offsets)
+        self._known = known if damage is not None else None  # recovering: see _record
         while True:
             self.offset = off
             if off == size:
                 raise _Damage('no_footer', off, 'the file ends without the MCAP summary and '
                                                 'footer')
-            if off + RECORD_HEADER > size:
-                raise _Damage('truncated', off, 'the file ends inside a record header')
-            opcode = mm[off]
-            length = _U64.unpack_from(mm, off + 1)[0]
-            name = OPCODE_NAMES.get(opcode)
-            if name is None and opcode < 0x80:  # 0x80-0xff are private records: skippable
-                raise _Damage('corrupt', off, f'invalid record opcode 0x{opcode:02x}')
-            if length > MAX_RECORD_LENGTH:
-                raise _Damage('corrupt', off, f'{name or "record"} with an impossible length '
-                                              f'({length} bytes)')
-            body, end = off + RECORD_HEADER, off + RECORD_HEADER + length
-            if first and opcode != OP_HEADER:
-                raise _Damage('corrupt', off, 'the first record is not an MCAP Header')
-            first = False
-            if end > size:
-                if opcode == OP_CHUNK:
-                    # Cut inside a chunk: an uncompressed one still holds whole messages.
-                    try:
-                        yield from self._partial_chunk(mm, body, size)
-                    except _Malformed:
-                        pass  # garbage before the cut: what parsed so far stands
-                raise _Damage('truncated', off, f'the file ends inside a {name or "record"} '
-                                                f'record ({max(0, size - body)} of {length} '
-                                                'bytes present)')
             try:
-                if opcode == OP_CHUNK:
-                    yield from self._chunk(mm, body, end)
-                elif opcode == OP_MESSAGE:
-                    yield self._message(mm, body, end)
-                elif opcode == OP_SCHEMA:
-                    yield ('schema', _parse_schema(mm, body, end))
-                elif opcode == OP_CHANNEL:
-                    yield ('channel', _parse_channel(mm, body, end))
-                elif opcode == OP_METADATA:
-                    yield ('metadata',) + _parse_metadata(mm, body, end)
-                elif opcode == OP_MESSAGE_INDEX:
-                    _check_message_index(mm, body, end)
-                elif opcode == OP_HEADER:
-                    _string(mm, body, end)  # profile
-                elif opcode in (OP_DATA_END, OP_FOOTER):
-                    return  # the summary section follows: the data is complete
-            except _Malformed as e:
-                raise _Damage('corrupt', off, f'malformed {name} record: {e}') from None
-            off = end
+                for item in self._record(mm, off, size, first):
+                    if item[0] == 'end':
+                        off = item[1]
+                        break
+                    yield item
+                else:
+                    return  # DataEnd or Footer: the summary section follows, the data is complete
+            except _Damage as d:
+                if damage is None or d.kind == 'no_footer':
+                    raise
+                resume = self._resync(mm, size, off, known)
+                if resume is None:
+                    if d.kind == 'truncated':
+                        raise  # a file cut short: the reader's truncation policy applies
+                    damage.append(DamagedRange(self.path, d.offset, size, d.reason, final=True))
+                    return  # nothing intact after it
+                damage.append(DamagedRange(self.path, d.offset, resume, d.reason))
+                off = resume
+            first = False
+
+    def _record(self, mm, off: int, size: int, first: bool) -> Iterator[tuple]:
+        """The items of the record at off, then ('end', next offset); returns without 'end' at
+        DataEnd / Footer. Raises _Damage."""
+        if off + RECORD_HEADER > size:
+            raise _Damage('truncated', off, 'the file ends inside a record header')
+        opcode = mm[off]
+        length = _U64.unpack_from(mm, off + 1)[0]
+        name = OPCODE_NAMES.get(opcode)
+        if name is None and opcode < 0x80:  # 0x80-0xff are private records: skippable
+            raise _Damage('corrupt', off, f'invalid record opcode 0x{opcode:02x}')
+        if length > MAX_RECORD_LENGTH:
+            raise _Damage('corrupt', off, f'{name or "record"} with an impossible length '
+                                          f'({length} bytes)')
+        body, end = off + RECORD_HEADER, off + RECORD_HEADER + length
+        if first and opcode != OP_HEADER:
+            raise _Damage('corrupt', off, 'the first record is not an MCAP Header')
+        if end > size:
+            if self._known is not None and self._resync(mm, size, off, self._known) is not None:
+                # intact chunks follow: not a cut but a damaged length, and nothing in this
+                # record can be trusted
+                raise _Damage('corrupt', off, f'{name or "record"} length runs past the end of '
+                                              'the file')
+            if opcode == OP_CHUNK:
+                # Cut inside a chunk: an uncompressed one still holds whole messages.
+                try:
+                    yield from self._partial_chunk(mm, body, size)
+                except _Malformed:
+                    pass  # garbage before the cut: what parsed so far stands
+            raise _Damage('truncated', off, f'the file ends inside a {name or "record"} '
+                                            f'record ({max(0, size - body)} of {length} '
+                                            'bytes present)')
+        try:
+            if opcode == OP_CHUNK:
+                yield from self._chunk(mm, body, end)
+            elif opcode == OP_MESSAGE:
+                yield self._message(mm, body, end)
+            elif opcode == OP_SCHEMA:
+                yield ('schema', _parse_schema(mm, body, end))
+            elif opcode == OP_CHANNEL:
+                yield ('channel', _parse_channel(mm, body, end))
+            elif opcode == OP_METADATA:
+                yield ('metadata',) + _parse_metadata(mm, body, end)
+            elif opcode == OP_MESSAGE_INDEX:
+                _check_message_index(mm, body, end)
+            elif opcode == OP_HEADER:
+                _string(mm, body, end)  # profile
+            elif opcode in (OP_DATA_END, OP_FOOTER):
+                return
+        except _Malformed as e:
+            raise _Damage('corrupt', off, f'malformed {name} record: {e}') from None
+        yield ('end', end)
+
+    def _resync(self, mm, size: int, damaged: int, known: List[int]) -> Optional[int]:
+        """The offset of the first intact chunk after the damaged record at `damaged`: a chunk
+        index offset when one checks out, else the first 0x06 byte that starts a chunk whose
+        lengths agree and whose CRC matches (a chance match of a CRC-32 is ~1 in 4e9)."""
+        for offset in known:
+            if offset > damaged and self._intact_chunk_at(mm, offset, size):
+                return offset
+        pos = damaged + 1
+        while True:
+            pos = mm.find(b'\x06', pos, size)
+            if pos < 0:
+                return None
+            if self._intact_chunk_at(mm, pos, size):
+                return pos
+            pos += 1
+
+    def _intact_chunk_at(self, mm, off: int, size: int) -> bool:
+        if off + RECORD_HEADER + _CHUNK_HEADER.size + 12 > size or mm[off] != OP_CHUNK:
+            return False
+        length = _U64.unpack_from(mm, off + 1)[0]
+        body, end = off + RECORD_HEADER, off + RECORD_HEADER + length
+        if end > size:
+            return False
+        try:
+            usize, crc, compression, records_len, pos = self._chunk_header(mm, body, end)
+            if pos + records_len != end or compression not in ('', 'lz4', 'zstd') or crc == 0:
+                return False  # without a CRC a chance match could not be told from a chunk
+            for _ in self._chunk(mm, body, end):
+                pass
+        except _Malformed:
+            return False
+        return True
 
     @staticmethod
     def _message(buf, pos, end):
@@ -363,6 +442,20 @@ def read_summary(path: str) -> Optional[_Summary]:
         return None
 
 
+def chunk_indexes(path: str) -> list:
+    """The summary's chunk indexes (mcap.records.ChunkIndex: offsets, lengths, log times, message
+    index offsets), read by the mcap library; [] if there is no intact summary."""
+    import mcap.reader
+    if read_summary(path) is None:  # the library does not check the summary's CRC: ours does
+        return []
+    try:
+        with open(path, 'rb') as f:
+            summary = mcap.reader.make_reader(f).get_summary()
+    except Exception:  # noqa: BLE001 - any failure means: no usable index
+        return []
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset) if summary else []
+
+
 def _read_summary(mm, size) -> Optional[_Summary]:
     if mm[size - len(MAGIC):size] != MAGIC or mm[:len(MAGIC)] != MAGIC:
         return None
@@ -433,10 +526,15 @@ class BagReader:
     properly, otherwise from the MCAP summary, otherwise from a scan of what is readable.
     """
 
-    def __init__(self, path: str, *, strict: bool = True, warn: bool = True):
+    def __init__(self, path: str, *, strict: bool = True, warn: bool = True, recover: bool = False):
         self.path = os.path.abspath(path)
-        self.strict = strict
+        self.strict = strict and not recover
         self.warn = warn  # log recoveries / damage (with strict=False) as warnings
+        # recover: skip a damaged record and go on at the next intact chunk (damage lists what
+        # was skipped); messages on channels that no intact record describes are counted
+        self.recover = recover
+        self.damage: List[DamagedRange] = []
+        self.unattributed = 0
         self.problem: Optional[str] = None
         self._metadata_file: Optional[dict] = None
         self._metadata: Optional[dict] = None
@@ -656,22 +754,39 @@ class BagReader:
         total = 0
         self.problem = None
         self._last_error = None
+        self.damage, self.unattributed = [], 0
         for path in self.files:
             if with_boundaries:
                 yield ('file', path)
             schemas: Dict[int, Schema] = {}
             channels: Dict[int, Tuple[str, str]] = {}
             scan = _FileScan(path)
+            damage, offsets = None, ()
+            if self.recover:
+                # the summary's channels (a chunk holding a channel's record may be the damaged
+                # one) and chunk offsets, when the summary is intact (its CRC checked)
+                damage, summary = [], read_summary(path)
+                if summary is not None:
+                    schemas.update(summary.schemas)
+                    for ch in summary.channels.values():
+                        schema = schemas.get(ch.schema_id)
+                        channels[ch.id] = (ch.topic, schema.name if schema else '')
+                        if with_boundaries:
+                            yield ('channel', ch, schemas)
+                    offsets = [c.chunk_start_offset for c in chunk_indexes(path)]
             with open(path, 'rb') as fh:
                 size = os.fstat(fh.fileno()).st_size
                 mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if size else b''
                 try:
                     try:
-                        for item in scan.items(mm, size):
+                        for item in scan.items(mm, size, damage, offsets):
                             kind = item[0]
                             if kind == 'message':
                                 cid = item[1]
                                 resolved = channels.get(cid)
+                                if resolved is None and self.recover:
+                                    self.unattributed += 1
+                                    continue
                                 if resolved is None:
                                     raise _Damage('corrupt', scan.offset,
                                                   f'message on unknown channel {cid}')
@@ -687,13 +802,30 @@ class BagReader:
                                     yield ('channel', ch, schemas)
                             elif kind == 'metadata' and with_boundaries:
                                 yield item
-                    except _Damage as damage:
-                        self._handle_damage(path, damage, total)
-                        if damage.kind == 'corrupt' or self._last_error is not None:
-                            return
+                    except _Damage as error:
+                        if self.recover and error.kind == 'corrupt':
+                            # (already in damage) nothing intact after it, or not MCAP at all
+                            if not any(r.start == error.offset for r in damage):
+                                damage.append(DamagedRange(path, error.offset, size, error.reason,
+                                                           final=True))
+                        else:
+                            self._handle_damage(path, error, total)
+                            if not self.recover and (error.kind == 'corrupt'
+                                                     or self._last_error is not None):
+                                return
                 finally:
                     if isinstance(mm, mmap.mmap):
                         mm.close()
+                    if damage:
+                        self.damage.extend(damage)
+        if self.damage or self.unattributed:
+            parts = [f'{os.path.basename(r.path)} bytes {r.start}-{r.end} ({r.reason})'
+                     for r in self.damage]
+            if self.unattributed:
+                parts.append(f'{self.unattributed} message(s) on channels no intact record describes')
+            text = 'skipped damaged data: ' + '; '.join(parts)
+            self.problem = f'{self.problem}; {text}' if self.problem else text
+            self._warn()
 
     def _warn(self) -> None:
         if self.warn:

@@ -265,15 +265,16 @@ class BagWriter:
         return False
 
 
-def finalize_mcap(path: str, metadata: Optional[dict] = None) -> int:
-    """Rewrite an .mcap file that has no summary (unfinished or truncated) as a complete one:
-    every readable Schema, Channel and Message, in order, then the summary and, when given, the
+def finalize_mcap(path: str, metadata: Optional[dict] = None, keep: Optional[str] = None) -> int:
+    """Rewrite an .mcap file that has no summary (unfinished or truncated) or is damaged as a
+    complete one: every readable Schema, Channel and Message (a damaged chunk skipped, the intact
+    ones after it kept: BagReader's recovery), in order, then the summary and, when given, the
     `rosbag2` metadata record. Returns the number of messages kept. The file is replaced
-    atomically; on any error the original stays untouched."""
+    atomically, the original moved to `keep` when given; on any error it stays untouched."""
     import mcap.writer as mw
     from .reader import BagReader
 
-    reader = BagReader(path, strict=False, warn=False)
+    reader = BagReader(path, warn=False, recover=True)
     tmp = path + '.finalizing'
     count = 0
     with open(tmp, 'wb') as out:
@@ -307,5 +308,7 @@ def finalize_mcap(path: str, metadata: Optional[dict] = None) -> int:
         w.finish()
         out.flush()
         os.fsync(out.fileno())
+    if keep is not None:
+        os.replace(path, keep)
     os.replace(tmp, path)
     return count
