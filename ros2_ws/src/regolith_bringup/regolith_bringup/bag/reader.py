@@ -17,6 +17,10 @@ every message up to the damage. What happens at the damage:
 Inside an uncompressed chunk cut by truncation, the complete messages before the cut are still
 returned; a chunk with a bad CRC is dropped whole (a CRC cannot tell where in it the damage is).
 With strict=False nothing is raised: the damage is logged and recorded in `problem`.
+With recover=True (what `ros2 bag reindex` and `ros2 bag info --verify` use) a damaged record does
+not end the read either: it is listed in `damage` and reading goes on at the next intact chunk, so
+that every intact chunk after the damage is read too (regolith_bringup.bag.recovery says what the
+skipped bytes held).
 """
 
 from __future__ import annotations
