@@ -14,6 +14,7 @@ import math
 import re
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -289,5 +290,47 @@ def test_a_waiting_graph_gets_the_newest_frame_again(ros_env, processes):
         processes.stop(proc)
         assert re.search(r"done: 1 frames, 0 skipped, 0 rejected inputs, [1-9]\d* frames sent again",
                          processes.output(proc)), processes.output(proc)[-2000:]
+    finally:
+        feeder.close()
+
+
+def test_a_frame_shows_its_own_cloud_whichever_arrives_first(ros_env, processes):
+    """Lockstep bit-reproducibility: the joint state of a frame may arrive before the cloud of the same
+    stamp (two topics, no order between them). With the default graph's cloud_wait the frame waits
+    for it, and, with no cloud at its stamp, for a later one (which shows that none is coming), then
+    shows the newest cloud not newer than the state: the same frame whatever the arrival order."""
+    from regolith_bringup.launcher import load_config
+    graph = load_config(Path(get_package_share_directory("regolith_bringup")) / "config" / "graph.yaml")
+    camera = graph["nodes"]["depth_camera"]["parameters"]
+    proc = start_node(processes, ros_env, f"rate:={camera['rate']}", f"cloud_wait:={camera['cloud_wait']}")
+    feeder = Feeder()
+    q = panda.Q_DEFAULT
+    period = round(1e9 / camera["rate"])
+    try:
+        feeder.wait_for_node()
+        feeder.clouds.publish(points_to_cloud(pile(0), stamp(T0_NS), "world"))
+        feeder.spin_until(lambda: False, 0.3)
+        # its state first, its cloud half a second later
+        feeder.publish_state(T0_NS + period, q)
+        feeder.spin_until(lambda: False, 0.5)
+        feeder.clouds.publish(points_to_cloud(pile(1), stamp(T0_NS + period), "world"))
+        assert feeder.wait_for_image(T0_NS + period), processes.output(proc)
+        # no cloud at the next frame's stamp: it shows the one before, once a later one has come
+        feeder.clouds.publish(points_to_cloud(pile(0), stamp(T0_NS + period + period // 2), "world"))
+        feeder.publish_state(T0_NS + 2 * period, q)
+        feeder.spin_until(lambda: False, 0.5)
+        assert feeder.image("front", T0_NS + 2 * period) is None  # waiting: a cloud may still be due
+        later = time.monotonic()
+        feeder.clouds.publish(points_to_cloud(pile(1), stamp(T0_NS + 3 * period), "world"))
+        assert feeder.wait_for_image(T0_NS + 2 * period), processes.output(proc)
+        assert time.monotonic() - later < camera["cloud_wait"] / 2  # not the whole cloud_wait
+
+        reference = DepthRenderer(RendererConfig(cameras=default_cameras(WIDTH, HEIGHT)))
+        expected = [reference.render(q, pile(k)[None])[0] for k in (0, 1)]
+        assert not np.array_equal(expected[0], expected[1])
+        for ci, c in enumerate(CAMERAS):
+            np.testing.assert_allclose(as_array(feeder.image(c, T0_NS + period)), expected[1][ci], atol=1e-6)
+            np.testing.assert_allclose(as_array(feeder.image(c, T0_NS + 2 * period)), expected[0][ci], atol=1e-6)
+        assert "no cloud stamped" not in processes.output(proc)
     finally:
         feeder.close()

@@ -58,12 +58,18 @@ def stamp(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+# the default graph as it is, depth camera included (a short episode, few particles: SMALL)
+WITH_CAMERA = ("--set", "depth_camera.enabled=true")
+# topics stamped by the wall clock, whose payloads no two runs share
+WALL_CLOCK_TOPICS = ("/rosout", "/parameter_events")
+
+
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory, shared_cache):
     """One small recorded lockstep run shared by the read-only checks below."""
     env = dict(os.environ, ROS_DOMAIN_ID="91", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag = tmp_path_factory.mktemp("run") / "bag"
-    result = run_graph(env, shared_cache, bag)
+    result = run_graph(env, shared_cache, bag, *WITH_CAMERA)
     return bag, result.stdout
 
 
@@ -160,21 +166,28 @@ def test_metrics_recomputed_from_the_bag_equal_the_live_ones(tmp_path, shared_ca
     assert partial["excavated_volume"] == published[1]["excavated_volume"]
 
 
-def test_two_lockstep_runs_record_the_same_trajectory(recorded_run, tmp_path, shared_cache):
+def payloads(bag: Path) -> dict[str, list[bytes]]:
+    """Each topic's distinct serialized messages in the order they were first recorded (a message
+    sent again, e.g. an ee_pose the controller repeats while it waits, counts once)."""
+    out: dict[str, dict[bytes, None]] = {}
+    for m in BagReader(bag).messages():
+        if m.topic not in WALL_CLOCK_TOPICS:
+            out.setdefault(m.topic, {}).setdefault(m.data)
+    return {topic: list(seen) for topic, seen in out.items()}
+
+
+def test_two_lockstep_runs_record_byte_identical_payloads(recorded_run, tmp_path, shared_cache):
+    """The default graph in lockstep is bit-reproducible: every topic but the wall-clock ones, depth
+    images included (a frame waits for its own cloud), the same bytes in the same order."""
     env = dict(os.environ, ROS_DOMAIN_ID="92", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag_a, _ = recorded_run
     bag_b = tmp_path / "bag"
-    run_graph(env, shared_cache, bag_b)
-    topics = ["/joint_states", "/joint_effort_command", "/reward_terms"]
-    a, b = read(bag_a, topics), read(bag_b, topics)
-    for topic in topics:
-        assert len(a[topic]) == len(b[topic])
-    for x, y in zip(a["/joint_states"], b["/joint_states"]):
-        assert stamp(x) == stamp(y)
-        assert list(x.position) == list(y.position) and list(x.velocity) == list(y.velocity)
-    for x, y in zip(sorted(a["/joint_effort_command"], key=stamp), sorted(b["/joint_effort_command"], key=stamp)):
-        assert list(x.effort) == list(y.effort)
-    assert [r.total for r in a["/reward_terms"]] == [r.total for r in b["/reward_terms"]]
+    run_graph(env, shared_cache, bag_b, *WITH_CAMERA)
+    a, b = payloads(bag_a), payloads(bag_b)
+    assert a.keys() == b.keys() and {"/camera_front/depth/image_raw", "/regolith/points"} <= a.keys()
+    assert len(a["/camera_front/depth/image_raw"]) == 6  # a frame every 0.2 s of the 1 s episode
+    differing = {t: sum(x != y for x, y in zip(a[t], b[t])) + abs(len(a[t]) - len(b[t])) for t in a if a[t] != b[t]}
+    assert not differing, f"messages that differ between the runs, per topic: {differing}"
 
 
 def test_replay_into_a_fresh_controller_reproduces_the_efforts(recorded_run, tmp_path, ros_env, processes):

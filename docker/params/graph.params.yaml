@@ -39,6 +39,7 @@ policy:
 depth_camera:
   ros__parameters:
     rate: 5.0
+    cloud_wait: 10.0
     use_sim_time: true
 recorder:
   ros__parameters:

@@ -6,10 +6,10 @@ the flange frame). Publishes per camera camera_<name>/depth/image_raw (sensor_ms
 metres, REP 118: +inf no return, -inf too close, NaN invalid) and camera_<name>/depth/camera_info,
 in frame camera_<name>_optical_frame, stamped with the sim time of the joint state it rendered. A
 frame is due for every joint state whose stamp reaches the next multiple of 1/rate (rate 0: every
-joint state); it shows the newest particle cloud not newer than that joint state (with cloud_wait >
-0 wall seconds, it first waits that long for a cloud of exactly the state's stamp: when the simulator
-publishes a cloud at every frame's stamp, as config/visual.yaml has it, lockstep frames are then
-deterministic, whatever arrives first). When no joint state has come for resend_period wall seconds
+joint state); it shows the newest particle cloud not newer than that joint state. With cloud_wait > 0
+wall seconds (config/graph.yaml) it first waits up to that long until that cloud is known: one stamped
+with the state or any later one has come (the simulator publishes them in stamp order), so that a
+lockstep frame is the same whatever arrives first, the state or its cloud. When no joint state has come for resend_period wall seconds
 (a lockstep graph waiting, perhaps for a frame that a reader not yet matched at start-up missed), the
 newest frame is published again, unchanged. Rendering runs on
 its own thread: when it falls behind, it renders the newest due state and skips the ones in between,
@@ -230,6 +230,9 @@ class DepthCameraNode(Node):
         self.get_logger().info(f"tool {msg.name!r}: {len(vertices)} vertices, {len(faces)} triangles")
 
     # ------------------------------------------------------------------------------ rendering
+    def _cloud_known(self, t_ns: int) -> bool:
+        return bool(self._clouds) and self._clouds[-1][0] >= t_ns
+
     def _cloud_for(self, t_ns: int):
         """The newest cloud not newer than t_ns (None: none yet)."""
         for stamp, points in reversed(self._clouds):
@@ -258,17 +261,18 @@ class DepthCameraNode(Node):
                     return
                 t_ns, stamp, q = self._pending
                 self._pending = None
+                # The cloud this frame shows is the newest one not newer than the state; it is known
+                # once one stamped t or later has come (one publisher, in stamp order, reliable):
+                # rendering before that would show whichever cloud happened to arrive first.
                 deadline = time.monotonic() + self.cloud_wait
-                while (self.cloud_wait > 0 and not any(c == t_ns for c, _ in self._clouds)
+                while (self.cloud_wait > 0 and not self._cloud_known(t_ns)
                        and time.monotonic() < deadline and not self._stop.is_set()):
                     self._lock.wait(min(0.01, max(deadline - time.monotonic(), 0.0)))
-                if self.cloud_wait > 0 and not any(c == t_ns for c, _ in self._clouds):
+                if self.cloud_wait > 0 and not self._cloud_known(t_ns) and not self._stop.is_set():
                     self.missing_clouds += 1
                     self.get_logger().warn(
-                        f"no cloud stamped t={t_ns * 1e-9:.3f} s within cloud_wait {self.cloud_wait} s "
-                        f"(#{self.missing_clouds}); rendering the newest older one (does the simulator publish a "
-                        f"cloud at every frame's stamp: pointcloud_rate a multiple of this rate?)",
-                        throttle_duration_sec=2.0)
+                        f"no cloud stamped t={t_ns * 1e-9:.3f} s or later within cloud_wait {self.cloud_wait} s "
+                        f"(#{self.missing_clouds}); rendering the newest older one", throttle_duration_sec=2.0)
                 points = self._cloud_for(t_ns)
             try:
                 with self._render_lock:

@@ -54,6 +54,9 @@ nodes:
     enabled: true
     parameters:
       rate: 5.0
+      cloud_wait: 10.0             # wall s a frame may wait for its cloud (the newest not newer than its
+                                   # state), so that a lockstep run's frames never depend on which of
+                                   # the two came first; generous, as command_timeout
 
   recorder:
     package: regolith_bringup
