@@ -3,8 +3,8 @@ declares has a rule that takes its default and refuses bad values with one line 
 the value and what is allowed; the nodes exit with 2 on one, before they wait for anything; an integer
 for a float parameter (YAML and `-p x:=10` write 10 for 10.0) is accepted.
 
-The walk over the declared parameters builds the nodes in this process, stopping the simulator and
-the depth camera at their first heavy step (the task, the renderer): the declarations come first."""
+The walk over the declared parameters builds the nodes in this process, the simulator without its
+task, the depth camera up to its renderer (after its last declaration)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import math
 import subprocess
 import sys
 import time
+import types
 
 import pytest
 import rclpy
@@ -54,7 +55,8 @@ def declared(monkeypatch, package, exe, args=()) -> dict:
     """name -> default of every parameter the node declares (given ROS arguments `args`)."""
     if exe == "simulator":
         from regolith_sim.nodes import simulator
-        monkeypatch.setattr(simulator, "ExcavationTask", _stop)
+        # no task (piles, MuJoCo): the rest of the node is built, whatever it declares after it
+        monkeypatch.setattr(simulator, "ExcavationTask", lambda *args, **kwargs: types.SimpleNamespace())
         cls = simulator.SimulatorNode
     elif exe == "depth_camera":
         from regolith_sim.nodes import depth_camera
