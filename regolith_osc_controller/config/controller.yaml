@@ -57,6 +57,17 @@ controller:
     # --- limits (datasheet) ----------------------------------------------------------------------------
     tau_max: [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]
     tau_rate_max: 1000.0
+    max_tcp_velocity: 1.7         # m/s: the target is approached at most this fast (and as fast as the
+    max_tcp_angular_velocity: 2.5 # rad/s   joints can follow), the datasheet's Cartesian limits
+    max_tcp_acceleration: 13.0    # m/s^2: the task acceleration the law asks for, at most (datasheet)
+    max_tcp_angular_acceleration: 25.0   # rad/s^2
+    # joint velocity guard: the commanded acceleration keeps every joint below these speeds (rad/s,
+    # 0.9 of the datasheet's), reaching them within the horizon (s) at most, and able to stop the
+    # margin (rad) before a position limit braking at the datasheet's joint accelerations (rad/s^2)
+    joint_velocity_limit: [1.9575, 1.9575, 1.9575, 1.9575, 2.349, 2.349, 2.349]
+    joint_velocity_horizon: 0.02
+    joint_braking_acceleration: [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
+    joint_position_margin: 0.02
 
     # --- node ------------------------------------------------------------------------------------------
     joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6,

@@ -119,6 +119,31 @@ class ControllerConfig:
     # --- limits ---------------------------------------------------------------------------------
     tau_max: tuple[float, ...] = tuple(float(x) for x in panda.TAU_MAX)  # Nm
     tau_rate_max: float = panda.TAU_RATE_MAX  # Nm/s
+    # Task-space velocity saturation of the target (every mode): the velocity the pose error asks
+    # for, (Kp / Kd) e (osc) or e / dt (ik's reference), is scaled down to at most these norms (and
+    # to joint speeds the joints can follow), so a far target is approached at a bounded speed
+    # instead of with Kp e of acceleration; relaxed as the arm stops, so a tool held by the
+    # regolith still pushes with Kp e. The datasheet's Cartesian limits (m/s, rad/s).
+    max_tcp_velocity: float = panda.TCP_VELOCITY_MAX
+    max_tcp_angular_velocity: float = panda.TCP_ANGULAR_VELOCITY_MAX
+    # ... and the task acceleration the law asks for, Kd (v_d - xdot) - Jdot qdot, scaled down to at
+    # most these (m/s^2, rad/s^2; the datasheet's): at Kd up to 2 * 2.5 * sqrt(250) = 79 1/s a
+    # velocity error of 0.2 m/s asks for 16 m/s^2, which the joint velocity guard can only cut
+    # joint by joint (the law and the guard then pull the arm back and forth at 125 Hz). Relaxed as
+    # the arm stops, like the velocity saturation.
+    max_tcp_acceleration: float = panda.TCP_ACCELERATION_MAX
+    max_tcp_angular_acceleration: float = panda.TCP_ANGULAR_ACCELERATION_MAX
+    # Joint velocity guard (every mode, within the torque limits): the commanded joint acceleration
+    # is bounded so that each joint's speed would reach joint_velocity_limit within
+    # joint_velocity_horizon s at most (and falls back to it from above), and so that a joint
+    # heading for its position limit can still stop joint_position_margin rad before it, braking
+    # at joint_braking_acceleration (the datasheet's joint acceleration limits: hitting a limit
+    # stop is what throws the other joints past their speed). The velocity limit sits below the
+    # datasheet's by a margin for the torque rate limit, which delays braking, and model error.
+    joint_velocity_limit: tuple[float, ...] = tuple(round(0.9 * float(x), 4) for x in panda.QD_MAX)
+    joint_velocity_horizon: float = 0.02
+    joint_braking_acceleration: tuple[float, ...] = tuple(float(x) for x in panda.QDD_MAX)
+    joint_position_margin: float = 0.02
 
     # --- node -----------------------------------------------------------------------------------
     joint_names: tuple[str, ...] = panda.JOINT_NAMES
@@ -141,7 +166,8 @@ class ControllerConfig:
         lengths = {"nullspace_posture": 7, "tcp_offset": 3, "payload_com": 3, "payload_inertia": 6,
                    "kp_min": 6, "kp_max": 6, "zeta_min": 6, "zeta_max": 6, "hold_stiffness": 6,
                    "hold_damping_ratio": 6, "timeout_damping_ratio": 6, "ik_max_joint_velocity": 7,
-                   "tau_max": 7, "joint_names": 7}
+                   "tau_max": 7, "joint_names": 7, "joint_velocity_limit": 7,
+                   "joint_braking_acceleration": 7}
         for name, n in lengths.items():
             value = getattr(self, name)
             need(len(value) == n, f"{name} needs {n} values, got {len(value)}: {list(value)}")
@@ -157,11 +183,12 @@ class ControllerConfig:
         positive = ("control_rate_hz", "translation_scale", "rotation_scale", "max_translation",
                     "max_rotation", "command_timeout", "singular_threshold", "ik_singular_threshold",
                     "ik_natural_frequency", "ik_damping_ratio", "tau_rate_max", "osc_part_damping_ratio",
-                    "stiffness_scale", "damping_ratio_scale")
+                    "stiffness_scale", "damping_ratio_scale", "max_tcp_velocity", "max_tcp_angular_velocity",
+                    "max_tcp_acceleration", "max_tcp_angular_acceleration", "joint_velocity_horizon")
         for name in positive:
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         non_negative = ("gravity", "nullspace_stiffness", "nullspace_damping_ratio", "singular_damping",
-                        "payload_mass", "ik_damping", "command_future_tolerance")
+                        "payload_mass", "ik_damping", "command_future_tolerance", "joint_position_margin")
         for name in non_negative:
             need(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         kp_min, kp_max = np.array(self.kp_min), np.array(self.kp_max)
@@ -171,8 +198,10 @@ class ControllerConfig:
         need(bool(np.all(zeta_min > 0) and np.all(zeta_max >= zeta_min)), f"need 0 < zeta_min <= zeta_max, "
              f"got {self.zeta_min} / {self.zeta_max}")
         for name in ("hold_stiffness", "hold_damping_ratio", "timeout_damping_ratio", "tau_max",
-                     "ik_max_joint_velocity"):
+                     "ik_max_joint_velocity", "joint_velocity_limit", "joint_braking_acceleration"):
             need(all(v > 0 for v in getattr(self, name)), f"{name} must be > 0, got {getattr(self, name)}")
+        need(bool(np.all(np.array(self.joint_velocity_limit) <= panda.QD_MAX)),
+             f"joint_velocity_limit {self.joint_velocity_limit} exceeds the datasheet limits {panda.QD_MAX.tolist()}")
         need(bool(np.all(np.array(self.tau_max) <= panda.TAU_MAX)),
              f"tau_max {self.tau_max} exceeds the datasheet limits {panda.TAU_MAX.tolist()}")
         need(self.tau_rate_max <= panda.TAU_RATE_MAX,

@@ -22,6 +22,13 @@ tau = M (wn^2 (q_ref - q) - 2 zeta wn qdot) + C qdot [+ g] tracks it stiffly.
 
 The target is the TCP pose at the moment the command is set (or a given reference pose), displaced
 in the base frame (p_d = p + dp, R_d = exp(drot) R), and held until the next command.
+
+Motion stays within the Panda's joint velocity limits in every mode: the target is approached at a
+bounded speed (osc: Khatib's velocity saturation of v_d = (Kp / Kd) e to the TCP limits and to joint
+speeds the joints can follow, relaxed as the arm stops, so a held tool keeps its full stiffness; ik:
+the reference moves at most that fast, and accelerates and brakes within the joint accelerations),
+and a joint velocity guard bounds the commanded joint acceleration, within the torque rate limit,
+so that no joint passes joint_velocity_limit or runs into a position limit (_guard_joint_velocity).
 """
 
 from __future__ import annotations
@@ -37,6 +44,25 @@ from regolith_osc_controller.actions import (ACTION_DIM, Mode, UnknownMode, acti
                                              parse_mode)
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.model import Dynamics, PandaModel
+
+
+# The joint velocity guard: the share of the torque rate limit it counts on for braking (the rest
+# is left to the coupling of the joints through M, which the per-joint bound ignores), and the
+# tolerance (rad/s^2) on its acceleration box.
+JERK_SHARE = 0.5
+GUARD_TOLERANCE = 1e-6
+# The control law plans joint speeds within this share of joint_velocity_limit (osc's velocity
+# saturation): the guard then acts on transients only. At 0.9 and 1.0 the guard held heavy joints
+# often enough that the light wrist, driven alone, and the law's damping (Kd up to 79 1/s) pulled
+# against each other until joints raced (adaptive, Kp 250, zeta 2.5, 0.249 m at 50 Hz: 10-12x).
+LAW_SHARE = 0.8
+# The law's back-off while the guard holds a joint faster than LAW_BACKOFF_SPEED of its limit: its
+# motion torque is scaled by DROP each such step, down to MIN, and recovers by RISE a step after.
+LAW_BACKOFF_SPEED = 0.5
+LAW_BACKOFF_DROP = 0.7
+LAW_BACKOFF_MIN = 0.25
+LAW_BACKOFF_RISE = 0.05
+MEASURED_STEP_MAX = 2.5  # control periods: a state further on gives no disturbance estimate
 
 
 class Status(enum.IntEnum):
@@ -103,17 +129,55 @@ def pose_error(p_d, R_d, p, R) -> np.ndarray:
     return np.concatenate((p_d - p, pin.log3(R_d @ R.T)))
 
 
+def saturation(v: np.ndarray, max_linear: float, max_angular: float) -> np.ndarray:
+    """Per-block factors (6,) that scale the [linear; angular] 6-vector v to norms of at most
+    max_linear and max_angular, keeping its direction (1 where it is within them)."""
+    out = np.ones(6)
+    for block, limit in ((slice(0, 3), max_linear), (slice(3, 6), max_angular)):
+        norm = float(np.linalg.norm(v[block]))
+        if norm > limit:
+            out[block] = limit / norm
+    return out
+
+
 def osc_torque(J: np.ndarray, M: np.ndarray, M_inv: np.ndarray, error: np.ndarray,
                twist: np.ndarray, kp: np.ndarray, kd: np.ndarray, *, jdot_qd: np.ndarray | None = None,
                posture_torque: np.ndarray | None = None, decoupling: str = "full",
-               singular_threshold: float = 1e-2, singular_damping: float = 1e-2) -> np.ndarray:
+               singular_threshold: float = 1e-2, singular_damping: float = 1e-2,
+               max_velocity: tuple[float, float] | None = None,
+               joint_velocity_limit: np.ndarray | None = None, qd: np.ndarray | None = None,
+               max_acceleration: tuple[float, float] | None = None) -> np.ndarray:
     """Joint torques J^T Lambda (Kp e - Kd xdot - Jdot qdot) + N^T posture_torque (no gravity or
-    Coriolis terms). J (6, n), M and M_inv (n, n), 6-vectors error, twist, kp, kd."""
-    a = kp * error - kd * twist
-    if jdot_qd is not None:
-        a = a - jdot_qd
+    Coriolis terms). J (6, n), M and M_inv (n, n), 6-vectors error, twist, kp, kd.
+
+    Velocity saturation (Khatib 1987): Kp e - Kd xdot = Kd (v_d - xdot) with v_d = (Kp / Kd) e, the
+    velocity the pose error asks for. v_d is scaled down (direction kept) to norms of at most
+    max_velocity (linear m/s, angular rad/s), and further until the joint velocities it takes,
+    Jbar v_d (Jbar = M^-1 J^T Lambda, the inverse the control law moves along), are within
+    joint_velocity_limit (n,): a far target is then approached at a speed the joints can follow,
+    not with Kp e of acceleration. The scaling relaxes as the arm slows, toward none at rest (the
+    factor is at least 1 - speed / limit, of the TCP per block and of the joints qd): the
+    saturation caps a speed, and a tool held by the regolith still pushes with the full Kp e.
+    Within those bounds the law is unchanged. max_acceleration (linear, angular): the task
+    acceleration's norms, scaled down likewise (relaxed likewise: a static push is not capped)."""
+    task = kp * error
     Lambda_inv = J @ M_inv @ J.T
     Lambda = damped_inverse(Lambda_inv, singular_threshold, singular_damping)
+    if max_velocity is not None:
+        moving = np.repeat([np.linalg.norm(twist[:3]) / max_velocity[0], np.linalg.norm(twist[3:]) / max_velocity[1]], 3)
+        task = task * np.maximum(saturation(task / kd, *max_velocity), 1.0 - moving)
+    if joint_velocity_limit is not None:
+        over = np.max(np.abs(M_inv @ (J.T @ (Lambda @ (task / kd)))) / joint_velocity_limit)
+        if over > 1.0:
+            moving = 0.0 if qd is None else float(np.max(np.abs(qd) / joint_velocity_limit))
+            task = task * max(1.0 / over, 1.0 - moving)
+    a = task - kd * twist
+    if max_acceleration is not None:
+        moving = np.repeat([np.linalg.norm(twist[:3]) / max_velocity[0], np.linalg.norm(twist[3:]) / max_velocity[1]], 3) \
+            if max_velocity is not None else np.ones(6)
+        a = a * np.maximum(saturation(a, *max_acceleration), 1.0 - moving)
+    if jdot_qd is not None:
+        a = a - jdot_qd
     if decoupling == "full":
         F = Lambda @ a
     elif decoupling == "partial":
@@ -177,7 +241,18 @@ class Controller:
         self._timeout_kd = 2.0 * np.array(config.timeout_damping_ratio) * np.sqrt(self._hold_kp)
         self._ik_kp = config.ik_natural_frequency ** 2
         self._ik_kd = 2.0 * config.ik_damping_ratio * config.ik_natural_frequency
-        self._ik_step_max = np.array(config.ik_max_joint_velocity) * config.dt
+        # (never faster than the joint velocity guard lets the arm follow)
+        self._ik_step_max = np.minimum(config.ik_max_joint_velocity, config.joint_velocity_limit) * config.dt
+        self._max_tcp_velocity = (config.max_tcp_velocity, config.max_tcp_angular_velocity)
+        self._max_tcp_acceleration = (config.max_tcp_acceleration, config.max_tcp_angular_acceleration)
+        self._qd_limit = np.array(config.joint_velocity_limit)
+        self._qd_horizon = config.joint_velocity_horizon
+        self._braking = np.array(config.joint_braking_acceleration)
+        self._ik_speed_change = self._braking * config.dt * config.dt  # of the per-step reference move
+        margin = config.joint_position_margin
+        self._guard_q_min, self._guard_q_max = self.model.q_min + margin, self.model.q_max - margin
+        self.velocity_guard_steps = 0  # control steps in which the joint velocity guard cut the torque
+        self._law_share, self._guard_held_fast = 1.0, False  # the law's back-off (see _guard_joint_velocity)
         margin = 1e-3
         self._ik_q_min, self._ik_q_max = self.model.q_min + margin, self.model.q_max - margin
         self.rejections: collections.Counter = collections.Counter()
@@ -191,9 +266,13 @@ class Controller:
         starts from 0)."""
         self._t: float | None = None
         self._q: np.ndarray | None = None
+        self._qd: np.ndarray | None = None
+        self._disturbance: np.ndarray | None = None  # joint torques the model missed over the last step
+        self._last_M, self._last_bias = np.eye(7), np.zeros(7)
         self._pose: tuple[np.ndarray, np.ndarray] | None = None
         self._target: tuple[np.ndarray, np.ndarray] | None = None
         self._q_ref: np.ndarray | None = None
+        self._dq_ref = np.zeros(7)  # the reference's last move (ik)
         self._kp, self._kd = self._hold_kp, self._hold_kd
         self._status = Status.HOLD_NO_COMMAND
         self._last_stamp: float | None = None  # stamp of the last accepted command
@@ -410,16 +489,24 @@ class Controller:
             raise StateError(f"time went back from {self._t:.6f} s to {t:.6f} s (reset() first)")
 
         dyn = self.model.dynamics(q, qd)
-        self._t, self._q, self._pose = t, q, (dyn.p, dyn.R)
+        if self._t is not None and 0.0 < t - self._t <= MEASURED_STEP_MAX * self.dt:
+            # a new state one step on: what moved the arm besides the last output and the modelled
+            # terms (the regolith's load, gravity the robot does not hold, model error), for the guard
+            qdd = (qd - self._qd) / (t - self._t)
+            self._disturbance = self._last_M @ qdd + self._last_bias - self._tau
+        elif self._t is None or t != self._t:
+            self._disturbance = None  # (the same state again keeps the estimate)
+        self._last_M, self._last_bias = dyn.M, dyn.coriolis + dyn.gravity
+        self._t, self._q, self._qd, self._pose = t, q, qd, (dyn.p, dyn.R)
         if self._target is None:  # first state: hold the start pose
             self._target = (dyn.p.copy(), dyn.R.copy())
-            self._q_ref = q.copy()
+            self._q_ref, self._dq_ref = q.copy(), np.zeros(7)
         if (self._command_time is not None and not self._timed_out
                 and t - self._command_time > self.config.command_timeout):
             # Valid commands stopped: hold the pose of this moment, damped (once, not re-anchored).
             self._timed_out = True
             self._target = (dyn.p.copy(), dyn.R.copy())
-            self._q_ref = q.copy()
+            self._q_ref, self._dq_ref = q.copy(), np.zeros(7)
             self._kp, self._kd = self._hold_kp, self._timeout_kd
         self._status = self._status_at(t)
 
@@ -428,6 +515,7 @@ class Controller:
                 tau = self._ik_torque(dyn, q, qd)
             else:
                 tau = self._osc_torque(dyn, q, qd)
+            tau = self._law_share * tau  # (backs off while the guard holds fast joints: see _guard_joint_velocity)
             tau = tau + dyn.coriolis + dyn.gravity
         except np.linalg.LinAlgError:
             tau = np.full(7, np.nan)
@@ -435,7 +523,11 @@ class Controller:
             self.numerical_faults += 1
             tau = dyn.gravity.copy()
         self.steps += 1
-        return self._limit(tau)
+        self._guard_held_fast = False
+        out = self._limit(tau, (dyn, q, qd))
+        self._law_share = max(LAW_BACKOFF_MIN, self._law_share * LAW_BACKOFF_DROP) if self._guard_held_fast \
+            else min(1.0, self._law_share + LAW_BACKOFF_RISE)
+        return out
 
     def _osc_torque(self, dyn: Dynamics, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         cfg = self.config
@@ -445,28 +537,111 @@ class Controller:
                           self._kp, self._kd, jdot_qd=dyn.jdot_qd if cfg.compensate_jdot_qd else None,
                           posture_torque=posture, decoupling=cfg.decoupling,
                           singular_threshold=cfg.singular_threshold,
-                          singular_damping=cfg.singular_damping)
+                          singular_damping=cfg.singular_damping, max_velocity=self._max_tcp_velocity,
+                          joint_velocity_limit=LAW_SHARE * self._qd_limit, qd=qd,
+                          max_acceleration=self._max_tcp_acceleration)
 
     def _ik_torque(self, dyn: Dynamics, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         cfg = self.config
         p_d, R_d = self._target
         p_r, R_r, J_r = self.model.tcp_pose_jacobian(self._q_ref)
-        dq = dls_pinv(J_r, cfg.ik_singular_threshold, cfg.ik_damping) @ pose_error(p_d, R_d, p_r, R_r)
+        error = pose_error(p_d, R_d, p_r, R_r)
+        # the reference's step asks for error / dt of task velocity: saturated as osc's v_d is
+        error = error * saturation(error / self.dt, *self._max_tcp_velocity)
+        dq = dls_pinv(J_r, cfg.ik_singular_threshold, cfg.ik_damping) @ error
         if np.isfinite(dq).all():
-            # Keep the direction, cap the per-joint speed.
-            over = np.max(np.abs(dq) / self._ik_step_max)
+            # Keep the direction, cap the per-joint speed: at most the joint velocity limit, and what
+            # each joint can still stop from within its remaining step at joint_braking_acceleration
+            distance = np.abs(dq)
+            step_max = np.minimum(self._ik_step_max, np.sqrt(2.0 * self._braking * distance) * self.dt)
+            over = np.max(np.divide(distance, step_max, out=np.zeros(7), where=step_max > 0))
             if over > 1.0:
                 dq = dq / over
-            self._q_ref = np.clip(self._q_ref + dq, self._ik_q_min, self._ik_q_max)
+            # and change the reference's speed no faster than that acceleration: a reference that
+            # turns at once (a joint reaching its limit reshapes the solution) would whip the wrist
+            dq = self._dq_ref + np.clip(dq - self._dq_ref, -self._ik_speed_change, self._ik_speed_change)
+            q_ref = np.clip(self._q_ref + dq, self._ik_q_min, self._ik_q_max)
+            self._dq_ref, self._q_ref = q_ref - self._q_ref, q_ref
         else:
             self.numerical_faults += 1
         return dyn.M @ (self._ik_kp * (self._q_ref - q) - self._ik_kd * qd)
 
-    def _limit(self, tau: np.ndarray) -> np.ndarray:
-        """Saturate at tau_max and limit the change from the previous output to tau_rate_max * dt."""
+    def _acceleration_box(self, dyn: Dynamics, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint accelerations (low, high) that keep each joint's speed within its bounds: the
+        velocity limit, and toward a position limit sqrt(2 a d) (d the distance left to the
+        margin before it, a the braking acceleration: it can still stop there). Toward a bound
+        at most min(m / horizon, sqrt(2 j m)) with m the speed left to it, so that the
+        acceleration can still be taken back to 0 at the jerk j = share * tau_rate_max / M_ii the
+        torque rate limit allows; past the bound, braking at m / horizon."""
+        jerk = JERK_SHARE * self.config.tau_rate_max / np.diag(dyn.M)
+        qd_high = np.minimum(self._qd_limit, np.sqrt(2.0 * self._braking * np.maximum(self._guard_q_max - q, 0.0)))
+        qd_low = np.minimum(self._qd_limit, np.sqrt(2.0 * self._braking * np.maximum(q - self._guard_q_min, 0.0)))
+
+        def bound(margin):
+            ahead = np.minimum(margin / self._qd_horizon, np.sqrt(2.0 * jerk * np.maximum(margin, 0.0)))
+            return np.where(margin < 0.0, margin / self._qd_horizon, ahead)
+
+        return -bound(qd_low + qd), bound(qd_high - qd)
+
+    def _guard_joint_velocity(self, dyn: Dynamics, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+                              low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """The joint velocity guard, in every mode: the output tau (already in the torque box
+        [low, high] of tau_max and the rate limit) must keep the joint accelerations in the box of
+        _acceleration_box (a discrete-time velocity bound on the acceleration, as in Del Prete,
+        RA-L 2018). The acceleration a torque gives is predicted by the model plus the joint
+        torques it missed over the last step (measured: what the model does not know, the
+        regolith's load, gravity the robot does not hold), so a tool pressing into the pile is
+        not taken for an arm about to race. Where tau leaves the box, the output is the smallest
+        change of it in the metric of the arm's inertia (Gauss's principle of least constraint)
+        that puts the offending accelerations on the box: a change of the offending joints' own
+        torques only, solved for jointly; the set grows while the change pushes another joint
+        out. A joint whose torque that would take is out of the torque box stays at its edge (the
+        most the rate limit allows this step) and the others are solved for again. Without a
+        measurement (the first state) there is no prediction and no guard."""
+        if self._disturbance is None:
+            return tau
+        qdd_low, qdd_high = self._acceleration_box(dyn, q, qd)
+        # qdd = M^-1 (tau - bias + disturbance) = offset + M^-1 tau
+        offset = dyn.M_inv @ (self._disturbance - dyn.coriolis - dyn.gravity)
+        qdd = offset + dyn.M_inv @ tau
+        out = (qdd < qdd_low - GUARD_TOLERANCE) | (qdd > qdd_high + GUARD_TOLERANCE)
+        if not out.any():
+            return tau
+        self.velocity_guard_steps += 1
+        tau = tau.copy()
+        held = np.zeros(7, dtype=bool)  # joints whose acceleration is put on the box by their torque
+        clamped = np.zeros(7, dtype=bool)  # ... whose torque that would take is out of the torque box
+        for _ in range(14):  # each round holds or clamps one joint more, or ends
+            held |= out
+            solve = np.flatnonzero(held & ~clamped)
+            if solve.size:
+                goal = np.minimum(np.maximum(qdd[solve], qdd_low[solve]), qdd_high[solve])
+                tau[solve] += np.linalg.solve(dyn.M_inv[np.ix_(solve, solve)], goal - qdd[solve])
+            beyond = (tau < low) | (tau > high)
+            tau = np.minimum(np.maximum(tau, low), high)
+            qdd = offset + dyn.M_inv @ tau
+            out = ~held & ((qdd < qdd_low - GUARD_TOLERANCE) | (qdd > qdd_high + GUARD_TOLERANCE))
+            newly_clamped = beyond & held & ~clamped
+            clamped |= newly_clamped
+            if not out.any() and not newly_clamped.any():
+                break
+        # Holding a fast joint, the guard and the law can pull against each other: the law's torque on
+        # the other joints, meant for an arm that moves as a whole, throws the light wrist, and the
+        # law's damping answers that at once (seen: joints racing at 10x their limit, the torques
+        # swinging at 125 Hz). The law backs off (its motion torque scaled down, LAW_BACKOFF_*) until
+        # the guard lets go. Not for a joint held at rest (at a position limit, pressing the pile).
+        self._guard_held_fast = bool(np.any(held & (np.abs(qd) > LAW_BACKOFF_SPEED * self._qd_limit)))
+        return tau
+
+    def _limit(self, tau: np.ndarray, guard: tuple | None = None) -> np.ndarray:
+        """Saturate at tau_max and limit the change from the previous output to tau_rate_max * dt;
+        guard (dynamics, q, qd): then the joint velocity guard within that box."""
         prev = self._tau
-        tau = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
-        tau = np.minimum(np.maximum(tau, prev - self._dtau), prev + self._dtau)
+        low = np.maximum(prev - self._dtau, -self._tau_max)
+        high = np.minimum(prev + self._dtau, self._tau_max)
+        tau = np.minimum(np.maximum(tau, low), high)
+        if guard is not None:
+            tau = self._guard_joint_velocity(*guard, tau, low, high)
         self._tau = tau
         return tau.copy()
 

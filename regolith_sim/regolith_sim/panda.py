@@ -25,12 +25,17 @@ FLANGE_LINK = "panda_link8"
 TOOL_POINT = np.array([0.0, 0.0, 0.1])
 BASE_LINK = "panda_link0"
 
-# Datasheet limits (equal to the URDF's).
+# Datasheet limits (the joints' equal to the URDF's).
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 QD_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+QDD_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # rad/s^2, joint accelerations
 TAU_RATE_MAX = 1000.0  # Nm/s per joint
+TCP_VELOCITY_MAX = 1.7  # m/s, Cartesian translation
+TCP_ANGULAR_VELOCITY_MAX = 2.5  # rad/s, Cartesian rotation
+TCP_ACCELERATION_MAX = 13.0  # m/s^2
+TCP_ANGULAR_ACCELERATION_MAX = 25.0  # rad/s^2
 
 # Default posture: the flange points straight down about 0.5 m in front of the base.
 Q_DEFAULT = np.array([0.0, 0.1, 0.0, -2.0, 0.0, 2.1, np.pi / 4])

@@ -385,6 +385,7 @@ class ControllerNode(Node):
         return (f"{self.states} joint states ({self.bad_states} unusable), {self.accepted_commands} "
                 f"commands accepted, {self.rejected_commands} rejected {dict(self.controller.rejections)}, "
                 f"{self.resets} resets, {self.controller.numerical_faults} numerical faults, "
+                f"{self.controller.velocity_guard_steps} steps joint-velocity guarded, "
                 f"{self.missed_commands} commands missed in lockstep ({self.resent_poses} ee_poses resent, "
                 f"{self.duplicate_commands} duplicate commands ignored, {self.stale_commands} stale dropped)")
 
