@@ -12,6 +12,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>  <!-- the robot's status (nodes/simulator.py) -->
   <exec_depend>rcl_interfaces</exec_depend>  <!-- ParameterDescriptor (nodes/parameters.py) -->
   <exec_depend>shape_msgs</exec_depend>
   <exec_depend>regolith_msgs</exec_depend>

@@ -194,6 +194,19 @@ class ArmPhysics:
         return self._tau_applied + self.data.qfrc_gravcomp[self._dof_adr]
 
     @property
+    def mass_matrix(self) -> np.ndarray:
+        """The joint-space inertia M(q) (7, 7) at the start of the last step."""
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, self.data, full)  # (MuJoCo 4: from the data, not data.qM)
+        return full[np.ix_(self._dof_adr, self._dof_adr)]
+
+    @property
+    def bias_torque(self) -> np.ndarray:
+        """C(q, qdot) qdot + g(q) at the start of the last step (MuJoCo's qfrc_bias): what holding the
+        arm in place needs besides damping when the robot does not compensate gravity itself."""
+        return self.data.qfrc_bias[self._dof_adr].copy()
+
+    @property
     def tau_external(self) -> np.ndarray:
         """The joint torques of the external wrench on the tool (set_tool_wrench: what the regolith
         pushes back with), J^T w at the tool's center of mass, with the kinematics the last step

@@ -321,6 +321,7 @@ SIMULATOR = NodeRules("simulator", {
     "real_time_factor": positive,
     "command_timeout": positive,
     "hold_damping": non_negative,
+    "effort_timeout": positive,
     "joint_names": joint_names,
     "frame_id": frame,
     "flange_frame": frame,

@@ -13,8 +13,14 @@ Stepping (parameter `mode`):
 - lockstep (default): after publishing the state stamped t, the next physics step waits for the
   effort command stamped t: deterministic whatever the machine load. A command that does not come
   within command_timeout (wall seconds) is logged, counted and answered with a safe hold.
-- free_running: steps at real_time_factor x real time with the latest command, as hardware does.
-A safe hold is zero commanded torque (the simulated robot compensates gravity itself) plus damping.
+- free_running: steps at real_time_factor x real time with the latest command, as hardware does,
+  while it is fresh (regolith_sim.effort_watchdog): it answers a state at most effort_timeout s
+  (sim time) old and came at most effort_timeout wall seconds ago. Otherwise, e.g. a controller
+  that died, it holds safely until commands resume, as a real arm's driver stops on communication loss.
+A safe hold is zero commanded torque plus damping, gravity held (by the simulated robot, or by this
+node when robot_compensates_gravity is off). Holds start and end once each in the log and on
+diagnostics (diagnostic_msgs/DiagnosticArray: level WARN while holding, with the reason; sent on
+every change, at each episode start and with the metrics), in both modes.
 
 Sim time is monotonic across episodes (each episode's MuJoCo clock restarts at 0; an offset is kept),
 and each episode starts one control period after the previous one's end, on a control tick.
@@ -29,6 +35,7 @@ import time
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -40,6 +47,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from regolith_msgs.msg import ExcavationMetrics, Heightfield, JointEffortCommand, OscCommand, RewardTerms, ToolGeometry
 from regolith_msgs.srv import ResetEpisode
 from regolith_sim import panda
+from regolith_sim.effort_watchdog import EffortWatchdog, Transition
 from regolith_sim.granular import GranularConfig
 from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
 from regolith_sim.nodes.parameters import SIMULATOR, declare, init
@@ -50,6 +58,7 @@ STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CLOUD_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+HOLD_DAMPING_SHARE = 0.5  # of a joint's inertia per physics step: the hold's damping at most
 
 
 def ns_to_stamp(t_ns: int):
@@ -66,6 +75,9 @@ class SimulatorNode(Node):
         self.real_time_factor = float(p("real_time_factor", 1.0))
         self.command_timeout = float(p("command_timeout", 2.0))
         self.hold_damping = float(p("hold_damping", 5.0))
+        # free_running: how old (sim s, and wall s since it came) an effort command may be to be applied;
+        # 25 physics steps: well past a loaded machine's answer times, a short drift on the last torque
+        self.effort_timeout = float(p("effort_timeout", 0.1))
         self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
         self.frame_id = p("frame_id", "world")
         self.flange_frame = p("flange_frame", panda.FLANGE_LINK)
@@ -114,9 +126,10 @@ class SimulatorNode(Node):
                                                    STATE_QOS)
         self.command_sub = self.create_subscription(OscCommand, "osc_command", self._on_osc_command, STATE_QOS)
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
+        self.status_pub = self.create_publisher(DiagnosticArray, "diagnostics", STATE_QOS)
 
         self._lock = threading.Condition()
-        self._latest_effort: np.ndarray | None = None
+        self.watchdog = EffortWatchdog(self.effort_timeout if self.mode == "free_running" else self.command_timeout)
         self._answers: dict[int, np.ndarray] = {}
         self._actions: dict[int, np.ndarray] = {}
         # The simulation is touched by the stepping thread and by the reset service (executor
@@ -148,9 +161,10 @@ class SimulatorNode(Node):
                                    throttle_duration_sec=1.0)
             return
         with self._lock:
-            self._latest_effort = tau
             if self.mode == "lockstep":
                 self._answers[stamp_to_ns(msg.header.stamp)] = tau
+            else:
+                self.watchdog.receive(tau, stamp_to_ns(msg.header.stamp) * 1e-9, time.monotonic())
             self._lock.notify_all()
 
     def _on_osc_command(self, msg: OscCommand) -> None:
@@ -202,6 +216,7 @@ class SimulatorNode(Node):
             self._answers.clear()
             self._actions.clear()
             self._generation += 1
+            self.watchdog.reset(self._episode_start_ns * 1e-9)
             self._lock.notify_all()
         self._control_start_ns = self.now_ns()
         self._physics_in_control = 0
@@ -215,6 +230,7 @@ class SimulatorNode(Node):
         # follow every cloud period of episode time, on control ticks when the period is a multiple)
         self.publish_cloud(stamp)
         self._next_cloud = self.cloud_period
+        self.publish_status(stamp)
         # Lockstep determinism needs the controller to mount this tool before it answers the first
         # state: wait until every matched reader has the geometry, then give callbacks a moment.
         for pub in (self.tool_pub, self.terrain_pub):
@@ -261,6 +277,43 @@ class SimulatorNode(Node):
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(v) for v in w[3:])
         self.wrench_pub.publish(msg)
 
+    def publish_status(self, stamp) -> None:
+        """The robot's status on diagnostics: whether it applies effort commands or holds, and why."""
+        dog = self.watchdog
+        status = DiagnosticStatus(name="simulator: effort commands", hardware_id="panda (simulated)")
+        status.level = DiagnosticStatus.WARN if dog.holding else DiagnosticStatus.OK
+        status.message = f"holding: {dog.reason}" if dog.holding else "applying effort commands"
+        timeout = ("effort_timeout", self.effort_timeout) if self.mode == "free_running" else \
+            ("command_timeout", self.command_timeout)
+        values = {"mode": self.mode, "holding": dog.holding, "holds": dog.holds, "held_steps": dog.held_steps,
+                  timeout[0]: timeout[1], "missed_commands": self.missed_commands,
+                  "rejected_commands": self.rejected_commands}
+        status.values = [KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
+                         for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = stamp
+        self.status_pub.publish(msg)
+
+    def report(self, transition: Transition | None) -> None:
+        """A hold that starts or ends: once in the log, and on diagnostics at once."""
+        if transition is None:
+            return
+        if transition.holding:  # (rclpy wants one severity per call site)
+            self.get_logger().warn(transition.message)
+        else:
+            self.get_logger().info(transition.message)
+        self.publish_status(ns_to_stamp(round(transition.time * 1e9)))
+
+    def hold_torque(self) -> np.ndarray:
+        """The safe hold, lockstep's and the watchdog's: damping, gravity held (the robot compensates
+        it, or this adds it). The damping is hold_damping, but at most half a joint's inertia per
+        physics step: an explicit -d qd torque on the light wrist (M_ii about 0.01 kg m^2) with d
+        = 5 Nm s/rad would overshoot every step and shake it ever faster."""
+        arm = self.task.sim.arms[0]
+        damping = np.minimum(self.hold_damping, HOLD_DAMPING_SHARE * np.diag(arm.mass_matrix) / self.task.sim.dt)
+        hold = -damping * arm.qd
+        return hold if self.task.sim_config.arm.robot_compensates_gravity else hold + arm.bias_torque
+
     def publish_metrics(self, stamp, done: bool = False) -> dict:
         m = self.task.metrics(0)
         msg = ExcavationMetrics()
@@ -274,29 +327,33 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------------------ stepping
     def _command_for(self, t_ns: int, generation: int) -> np.ndarray | None:
         """The effort command answering the state stamped t_ns; None if a reset came meanwhile."""
-        arm = self.task.sim.arms[0]
         if self.mode == "free_running":
             with self._lock:
-                return -self.hold_damping * arm.qd if self._latest_effort is None else self._latest_effort
+                tau, transition = self.watchdog.select(t_ns * 1e-9, time.monotonic(), self.hold_torque())
+            self.report(transition)
+            return tau
         deadline = time.monotonic() + self.command_timeout
+        tau = None
         with self._lock:
             while t_ns not in self._answers:
                 if self._generation != generation:
                     return None
                 remaining = deadline - time.monotonic()
                 if not rclpy.ok() or self._stop.is_set():  # shutting down: hold, count no miss
-                    return -self.hold_damping * arm.qd
+                    return self.hold_torque()
                 if remaining <= 0:
                     self.missed_commands += 1
-                    self.get_logger().warn(
-                        f"no effort command for t={t_ns * 1e-9:.3f} s within {self.command_timeout} s "
-                        f"(missed: {self.missed_commands}); holding", throttle_duration_sec=2.0)
-                    return -self.hold_damping * arm.qd
+                    transition = self.watchdog.missed(t_ns * 1e-9, f"no effort command for t={t_ns * 1e-9:.3f} s "
+                                                                   f"within command_timeout {self.command_timeout} s")
+                    break
                 self._lock.wait(min(remaining, 0.1))
-            tau = self._answers.pop(t_ns)
-            for stale in [k for k in self._answers if k < t_ns]:
-                del self._answers[stale]
-            return tau
+            else:
+                tau = self._answers.pop(t_ns)
+                for stale in [k for k in self._answers if k < t_ns]:
+                    del self._answers[stale]
+                transition = self.watchdog.applied(t_ns * 1e-9)
+        self.report(transition)
+        return self.hold_torque() if tau is None else tau
 
     def _wait_for_controller(self, stop: threading.Event) -> None:
         deadline = time.monotonic() + self.wait_for_controller
@@ -424,6 +481,7 @@ class SimulatorNode(Node):
             self.start_episode(self._auto_seed(), self.tool_spec, self.terrain_spec)
         elif episode_t >= self._next_metrics - 1e-9:
             self.publish_metrics(stamp)
+            self.publish_status(stamp)
             self._next_metrics += self.metrics_period
         return "running"
 
@@ -459,7 +517,8 @@ def main(args=None):
                                f"{node.task.sim_config.granular.particles_per_env} particles")
         node.run(stop)
         node.get_logger().info(f"stopped after {node.steps} steps, {len(node.finished_episodes)} episodes, "
-                               f"{node.missed_commands} missed and {node.rejected_commands} rejected commands")
+                               f"{node.missed_commands} missed and {node.rejected_commands} rejected commands, "
+                               f"{node.watchdog.held_steps} steps held ({node.watchdog.holds} holds)")
         time.sleep(0.5)  # let the last reliable messages go out
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
