@@ -119,3 +119,124 @@ def test_a_free_running_robot_holds_when_its_controller_dies_and_hands_back(ros_
     out = processes.output(sim)
     assert out.count(HOLDING) == 1 and out.count(RESUMED) == 1, out[-3000:]
     assert re.search(r"\d+ steps held \(1 holds\)", out), out[-2000:]
+
+
+# --- a policy that acts NaN, the simulator and the trainer killed --------------------------------------
+GRAPH_SMALL = ["simulator.particles=300", "simulator.iterations=2", "simulator.pointcloud_rate=5.0",
+               "simulator.tool=specialist", "simulator.episode_start_delay=0.3", "depth_camera.enabled=false"]
+
+
+def dreamer_export(path: Path, fill: float) -> Path:
+    """A DreamerV3 policy export (debug preset, the policy node's 18-D adaptive mode) with every weight `fill`."""
+    import torch
+
+    from regolith_policy.dreamer import Agent, Space, make_config
+    agent = Agent({"proprio": Space((23,), "float32")}, 18, make_config("debug"), device="cpu")
+    with torch.no_grad():
+        for p in agent.modules.parameters():
+            p.fill_(fill)
+    return agent.export_policy(path)
+
+
+@pytest.fixture(scope="module")
+def bad_policies(tmp_path_factory):
+    """All-NaN weights, and finite weights of 3e38 whose products overflow: it loads and acts NaN."""
+    import torch
+    torch.set_num_threads(1)
+    folder = tmp_path_factory.mktemp("policies")
+    return {"nan": dreamer_export(folder / "nan.safetensors", math.nan),
+            "overflow": dreamer_export(folder / "overflow.safetensors", 3e38)}
+
+
+def test_the_agent_interface_refuses_non_finite_weights_and_actions(bad_policies, ros_env):
+    from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, make_agent
+    with pytest.raises(CheckpointError, match=r"nan\.safetensors: \d+ of \d+ weight tensors hold NaN"):
+        make_agent("dreamer", 18, str(bad_policies["nan"]))
+    obs = AgentObservation(time=0.0, q=panda.Q_DEFAULT.copy(), qd=np.zeros(7), tau=np.zeros(7),
+                           tcp=np.array([0.5, 0.0, 0.3]), rotation=np.eye(3), mouth_direction=np.array([1.0, 0, 0]))
+    for low_precision in (False, True):
+        agent = make_agent("dreamer", 18, str(bad_policies["overflow"]), low_precision=low_precision)
+        with pytest.raises(NonFiniteAction, match="not finite"):
+            agent.act(obs)
+        assert agent._first  # the carry it came from is dropped
+    # the node refuses the all-NaN checkpoint at start-up with one clear line (exit 2), as any bad one
+    out = subprocess.run([sys.executable, executable("regolith_policy", "policy"), "--ros-args", "-p", "agent:=dreamer",
+                          "-p", f"checkpoint:={bad_policies['nan']}"], env=ros_env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2 and "hold NaN or infinite values" in out.stderr and "Traceback" not in out.stderr, \
+        out.stdout[-2000:] + out.stderr[-2000:]
+
+
+def graph_until(cmd: list[str], env: dict, marker: str, timeout: float) -> tuple[subprocess.Popen, list[str]]:
+    """The launcher started, its output read until a line contains `marker`."""
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    lines, deadline = [], time.monotonic() + timeout
+    for line in proc.stdout:
+        lines.append(line)
+        if marker in line or time.monotonic() > deadline:
+            break
+    assert marker in "".join(lines), "".join(lines)[-4000:]
+    return proc, lines
+
+
+def node_pid(lines: list[str], name: str) -> int:
+    return int(re.search(rf"\[graph\] started {name}: .* \(pid (\d+)\)", "".join(lines)).group(1))
+
+
+def test_a_policy_acting_nan_is_held_then_the_simulator_dies_mid_episode(bad_policies, tmp_path, ros_env):
+    from test_graph import read, stamp
+    bag = tmp_path / "bag"
+    cmd = ["ros2", "run", "regolith_bringup", "graph", str(CONFIG / "graph.yaml")]
+    for s in [*GRAPH_SMALL, "simulator.episode_duration=30.0", "policy.agent=dreamer",
+              f"policy.checkpoint={bad_policies['overflow']}", f"recorder.output={bag}"]:
+        cmd += ["--set", s]
+    graph, lines = graph_until(cmd, dict(ros_env, REGOLITH_CACHE=str(tmp_path / "cache")), "refusing the agent's action",
+                               timeout=180)
+    try:
+        time.sleep(3.0)  # seconds of the episode, held
+        os.killpg(node_pid(lines, "simulator"), signal.SIGKILL)
+        out, _ = graph.communicate(timeout=120)
+    finally:
+        if graph.poll() is None:
+            os.killpg(graph.pid, signal.SIGKILL)
+    out = "".join(lines) + out
+    # the graph says what happened, and nothing but the simulator crashed
+    assert "[graph] shutting down: simulator finished (exit code -9)" in out, out[-4000:]
+    codes = dict(re.findall(r"(\w+) rc=(-?\d+)", out.split("[graph] stopped: ")[1].splitlines()[0]))
+    assert codes.pop("simulator") == "-9" and set(codes.values()) == {"0"}, codes
+    assert out.count("refusing the agent's action") == 1, out[-4000:]  # logged once, not per tick
+    assert re.search(r"\[policy\].* 0 actions \(0 skipped, \d+ resent, [1-9]\d* non-finite held", out), out[-3000:]
+    assert "controller stopped (zero torque sent)" in out
+    # the bag (finished by the recorder): the policy never published an action, the arm held still
+    data = read(bag, ["/osc_command", "/joint_states"])
+    commands, states = data["/osc_command"], data["/joint_states"]
+    assert len({stamp(m) for m in commands}) >= 25, len(commands)  # a hold answered every tick (lockstep went on)
+    for m in commands:
+        assert len(m.action) == 0 and np.isfinite(m.stiffness).all()
+        tr = m.displacement.translation
+        assert math.hypot(tr.x, tr.y, tr.z) < 0.01
+    speeds = [float(np.abs(m.velocity).max()) for m in states]  # (the hold settles the start: 0.09 rad/s at most)
+    assert max(speeds) < 0.15 and max(speeds[-25:]) < 0.05, (max(speeds), speeds[-25:])
+
+
+def test_killing_the_trainer_mid_run_stops_the_graph_cleanly(tmp_path, ros_env):
+    cmd = ["ros2", "run", "regolith_bringup", "graph", str(CONFIG / "train.yaml")]
+    for s in [*GRAPH_SMALL, "simulator.episode_duration=0.4", "simulator.seed=0", f"trainer.logdir={tmp_path / 'run'}",
+              "trainer.preset=debug", "trainer.config={run: {batch_size: 4, batch_length: 8, train_ratio: 16}}",
+              "trainer.steps=100000", f"recorder.output={tmp_path / 'bag'}"]:
+        cmd += ["--set", s]
+    graph, lines = graph_until(cmd, dict(ros_env, REGOLITH_CACHE=str(tmp_path / "cache")), "episode 2:", timeout=240)
+    try:
+        os.killpg(node_pid(lines, "trainer"), signal.SIGKILL)
+        out, _ = graph.communicate(timeout=120)
+    finally:
+        if graph.poll() is None:
+            os.killpg(graph.pid, signal.SIGKILL)
+    out = "".join(lines) + out
+    assert "[graph] shutting down: trainer finished (exit code -9)" in out, out[-4000:]
+    codes = dict(re.findall(r"(\w+) rc=(-?\d+)", out.split("[graph] stopped: ")[1].splitlines()[0]))
+    assert codes.pop("trainer") == "-9" and set(codes.values()) == {"0"}, codes
+    # lockstep: the simulator waited for the dead trainer's commands (nothing moved) and stopped cleanly
+    assert re.search(r"\[simulator\].* stopped after \d+ steps", out) and "controller stopped" in out, out[-3000:]
+    assert (tmp_path / "bag" / "metadata.yaml").is_file()

@@ -38,6 +38,9 @@ class AgentObservation:
 
 
 class Agent(Protocol):
+    """act() returns action_dim values in [-1, 1]; a learned agent whose output is not finite raises
+    NonFiniteAction (its users check every agent's action with finite_action as well)."""
+
     action_dim: int
 
     def reset(self) -> None: ...
@@ -82,6 +85,22 @@ class RandomAgent:
 
 class CheckpointError(RuntimeError):
     """A policy checkpoint that is missing or does not fit (raised at start-up, never mid-run)."""
+
+
+class NonFiniteAction(ValueError):
+    """An agent's action with NaN or infinite entries: it must not reach the controller."""
+
+
+def finite_action(action, action_dim: int) -> np.ndarray:
+    """The action as float64 (action_dim,), or NonFiniteAction naming the bad entries."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.size != action_dim:
+        raise ValueError(f"the agent's action has {a.size} values, the mode needs {action_dim}")
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise NonFiniteAction(f"action entries {bad.tolist()} of {action_dim} are not finite "
+                              f"({a[bad[:3]].tolist()}{'...' if bad.size > 3 else ''})")
+    return a
 
 
 AGENT_KINDS = ("scripted", "random", "dreamer")

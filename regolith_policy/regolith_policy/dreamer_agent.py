@@ -12,17 +12,29 @@ from pathlib import Path
 
 import numpy as np
 
-from regolith_policy.agents import AgentObservation, CheckpointError
+from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action
 
 
 def load_checkpoint(path: Path, device: str | None = None, low_precision: bool = False):
-    """The inference policy of a checkpoint or export; CheckpointError if it cannot be loaded."""
+    """The inference policy of a checkpoint or export; CheckpointError if it cannot be loaded or any
+    of its weights is not finite (a diverged run's checkpoint would act NaN)."""
+    import torch
+
     from regolith_policy.dreamer import CheckpointError as DreamerCheckpointError
     from regolith_policy.dreamer import load_policy
     try:
-        return load_policy(path, device=device, low_precision=low_precision)
+        # float32 first: int8 packing (low_precision) would hide NaN weights from the check below
+        policy = load_policy(path, device=device, low_precision=False)
     except (FileNotFoundError, DreamerCheckpointError, KeyError, ValueError) as err:
         raise CheckpointError(f"cannot load DreamerV3 checkpoint {path}: {err}") from None
+    tensors = [*policy.net.named_parameters(), *policy.net.named_buffers()]
+    bad = [name for name, t in tensors if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise CheckpointError(f"DreamerV3 checkpoint {path}: {len(bad)} of {len(tensors)} weight tensors hold NaN or "
+                              f"infinite values ({', '.join(bad[:3])}{', ...' if len(bad) > 3 else ''})")
+    if low_precision and policy.device.type == "cpu":
+        policy.to_low_precision()
+    return policy
 
 
 class DreamerAgent:
@@ -76,4 +88,10 @@ class DreamerAgent:
         self._first = False
         self.carry, action, _ = self.policy.policy(self.carry, inputs, mode="eval")
         action = action.detach().float().cpu().numpy() if hasattr(action, "detach") else np.asarray(action)
-        return np.clip(action.reshape(-1), -1.0, 1.0).astype(np.float32)
+        try:
+            action = finite_action(action, self.action_dim)
+        except NonFiniteAction as err:
+            # the recurrent state it came from is dropped: the next step starts afresh, as an episode does
+            self.carry, self._first = self.policy.initial(1), True
+            raise NonFiniteAction(f"DreamerV3 policy: {err}") from None
+        return np.clip(action, -1.0, 1.0).astype(np.float32)

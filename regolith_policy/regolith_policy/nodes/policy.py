@@ -15,6 +15,9 @@ agent's pile_center / pile_top, the DreamerV3 agent's seed and cpu_low_precision
 weights for the large layers, about twice as fast; false: float32), and the controller's action
 scales and gain ranges (they map actions to commands).
 Per-step latency (observation in -> command out) is logged every 10 s and at shutdown.
+An action that is not finite (a diverged checkpoint) is never published: the tick is answered with a
+hold of the tool's pose instead, logged once (see _hold); a checkpoint whose weights are not finite is
+refused at start-up (exit code 2).
 
 A visual agent (a checkpoint with depth0 / depth1 inputs) also needs the depth cameras' images:
 camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1, metres) of the cameras named in `cameras`
@@ -44,8 +47,8 @@ from sensor_msgs.msg import Image, JointState
 from regolith_msgs.msg import OscCommand, ToolGeometry
 from regolith_osc_controller.actions import ACTION_DIM, action_to_command, parse_mode
 from regolith_osc_controller.config import ControllerConfig
-from regolith_osc_controller.osc import quaternion_matrix
-from regolith_policy.agents import AgentObservation, CheckpointError, make_agent
+from regolith_osc_controller.osc import matrix_quaternion, quaternion_matrix
+from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action, make_agent
 from regolith_sim import panda
 from regolith_policy.nodes.parameters import POLICY
 from regolith_sim.nodes.parameters import declare, init
@@ -139,6 +142,8 @@ class PolicyNode(Node):
         self.latencies = collections.deque(maxlen=5000)
         self.actions = 0
         self.skipped = 0
+        self.refused = 0  # non-finite actions, held instead
+        self._refusing: tuple | None = None  # since when (stamp ns), the pose held, refusals before
         self.create_timer(10.0, self._report)
 
     # ------------------------------------------------------------------------------ inputs
@@ -155,6 +160,7 @@ class PolicyNode(Node):
             self.get_logger().error("tool geometry with non-finite values: the agent ignores its shape")
         self._episode_start_ns = stamp_to_ns(msg.header.stamp)
         self._sent.clear()  # a restarted simulator reuses stamps
+        self._refusing = None  # (a hold of the last episode's pose means nothing in this one)
         self.agent.reset()
         self._first = True
         self.get_logger().info(f"new episode (tool {msg.name!r}): agent reset")
@@ -232,12 +238,20 @@ class PolicyNode(Node):
         try:
             obs = self._observation(t, state, pose)
             obs.depth = depth
-            action = np.asarray(self.agent.act(obs), dtype=np.float64)
+            action = finite_action(self.agent.act(obs), self.action_dim)
             command = action_to_command(action, self.controller_config, self.mode)
+        except NonFiniteAction as err:
+            self._hold(t, state, pose, err)
+            return
         except (ValueError, KeyError) as err:
             self.skipped += 1
             self.get_logger().warn(f"no action at t={t * 1e-9:.3f} s: {err}", throttle_duration_sec=1.0)
             return
+        if self._refusing is not None:
+            since, _, _, before = self._refusing
+            self.get_logger().info(f"the agent acts again at t={t * 1e-9:.3f} s, after {self.refused - before} "
+                                   f"non-finite actions held since t={since * 1e-9:.3f} s")
+            self._refusing = None
         msg = OscCommand()
         msg.header.stamp = state.header.stamp
         msg.header.frame_id = self.base_frame
@@ -255,6 +269,39 @@ class PolicyNode(Node):
         self.actions += 1
         self.command_pub.publish(msg)
         self.latencies.append(time.perf_counter() - started)
+        self._sent[t] = msg
+        while len(self._sent) > 8:
+            self._sent.popitem(last=False)
+
+    def _hold(self, t: int, state: JointState, pose: PoseStamped, err: NonFiniteAction) -> None:
+        """A non-finite action is never published: the tick is answered with a hold of the tool's pose
+        of the first such tick instead (the controller's hold gains; no action attached, so the bag
+        and the simulator's action-rate term see that no policy made it), logged once, until the agent
+        gives a finite action again. A command, not silence: in lockstep the controller would wait
+        command_wait_timeout for every tick."""
+        o, x = pose.pose.orientation, pose.pose.position
+        tcp, R = np.array([x.x, x.y, x.z]), quaternion_matrix((o.x, o.y, o.z, o.w))
+        if self._refusing is None:
+            self._refusing = (t, tcp, R, self.refused)
+            self.get_logger().error(f"refusing the agent's action at t={t * 1e-9:.3f} s: {err}; not published, "
+                                    f"holding the tool's pose of t={t * 1e-9:.3f} s until it acts finitely again")
+        self.refused += 1
+        _, tcp0, R0, _ = self._refusing
+        cfg, hold = self.controller_config, ControllerConfig()
+        msg = OscCommand()
+        msg.header.stamp = state.header.stamp
+        msg.header.frame_id = self.base_frame
+        msg.mode = int(self.mode)
+        back = tcp0 - tcp
+        back *= min(1.0, 0.9 * hold.max_translation / max(float(np.linalg.norm(back)), 1e-12))
+        msg.displacement.translation.x, msg.displacement.translation.y, msg.displacement.translation.z = (
+            float(v) for v in back)
+        qx, qy, qz, qw = matrix_quaternion(R0 @ R.T)
+        msg.displacement.rotation.x, msg.displacement.rotation.y = float(qx), float(qy)
+        msg.displacement.rotation.z, msg.displacement.rotation.w = float(qz), float(qw)
+        msg.stiffness = [float(v) for v in np.clip(hold.hold_stiffness, cfg.kp_min, cfg.kp_max)]
+        msg.damping_ratio = [float(v) for v in np.clip(hold.hold_damping_ratio, cfg.zeta_min, cfg.zeta_max)]
+        self.command_pub.publish(msg)
         self._sent[t] = msg
         while len(self._sent) > 8:
             self._sent.popitem(last=False)
@@ -286,7 +333,8 @@ class PolicyNode(Node):
         if not (self.latencies or final):
             return
         images = f", {self.rejected_images} depth images rejected" if self._images else ""
-        text = f"{self.actions} actions ({self.skipped} skipped, {self.resent} resent{images})"
+        text = f"{self.actions} actions ({self.skipped} skipped, {self.resent} resent, {self.refused} non-finite " \
+               f"held{images})"
         if self.latencies:
             lat = np.array(self.latencies) * 1e3
             text += f"; latency median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms"
