@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import collections
 import enum
+import math
 
 import numpy as np
 import pinocchio as pin
@@ -129,15 +130,19 @@ def pose_error(p_d, R_d, p, R) -> np.ndarray:
     return np.concatenate((p_d - p, pin.log3(R_d @ R.T)))
 
 
+def block_norms(v: np.ndarray) -> tuple[float, float]:
+    """Norms of the linear and angular halves of a 6-vector (np.linalg.norm costs 4 us a call)."""
+    a, b, c, d, e, f = v.tolist()
+    return math.sqrt(a * a + b * b + c * c), math.sqrt(d * d + e * e + f * f)
+
+
 def saturation(v: np.ndarray, max_linear: float, max_angular: float) -> np.ndarray:
     """Per-block factors (6,) that scale the [linear; angular] 6-vector v to norms of at most
     max_linear and max_angular, keeping its direction (1 where it is within them)."""
-    out = np.ones(6)
-    for block, limit in ((slice(0, 3), max_linear), (slice(3, 6), max_angular)):
-        norm = float(np.linalg.norm(v[block]))
-        if norm > limit:
-            out[block] = limit / norm
-    return out
+    linear, angular = block_norms(v)
+    lin = max_linear / linear if linear > max_linear else 1.0
+    ang = max_angular / angular if angular > max_angular else 1.0
+    return np.array([lin, lin, lin, ang, ang, ang])
 
 
 def osc_torque(J: np.ndarray, M: np.ndarray, M_inv: np.ndarray, error: np.ndarray,
@@ -164,18 +169,18 @@ def osc_torque(J: np.ndarray, M: np.ndarray, M_inv: np.ndarray, error: np.ndarra
     Lambda_inv = J @ M_inv @ J.T
     Lambda = damped_inverse(Lambda_inv, singular_threshold, singular_damping)
     if max_velocity is not None:
-        moving = np.repeat([np.linalg.norm(twist[:3]) / max_velocity[0], np.linalg.norm(twist[3:]) / max_velocity[1]], 3)
-        task = task * np.maximum(saturation(task / kd, *max_velocity), 1.0 - moving)
+        linear, angular = block_norms(twist)
+        tcp_moving = np.repeat([linear / max_velocity[0], angular / max_velocity[1]], 3)
+        task = task * np.maximum(saturation(task / kd, *max_velocity), 1.0 - tcp_moving)
     if joint_velocity_limit is not None:
         over = np.max(np.abs(M_inv @ (J.T @ (Lambda @ (task / kd)))) / joint_velocity_limit)
         if over > 1.0:
-            moving = 0.0 if qd is None else float(np.max(np.abs(qd) / joint_velocity_limit))
-            task = task * max(1.0 / over, 1.0 - moving)
+            joints_moving = 0.0 if qd is None else float(np.max(np.abs(qd) / joint_velocity_limit))
+            task = task * max(1.0 / over, 1.0 - joints_moving)
     a = task - kd * twist
     if max_acceleration is not None:
-        moving = np.repeat([np.linalg.norm(twist[:3]) / max_velocity[0], np.linalg.norm(twist[3:]) / max_velocity[1]], 3) \
-            if max_velocity is not None else np.ones(6)
-        a = a * np.maximum(saturation(a, *max_acceleration), 1.0 - moving)
+        relax = 1.0 - tcp_moving if max_velocity is not None else 0.0
+        a = a * np.maximum(saturation(a, *max_acceleration), relax)
     if jdot_qd is not None:
         a = a - jdot_qd
     if decoupling == "full":
@@ -248,6 +253,7 @@ class Controller:
         self._qd_limit = np.array(config.joint_velocity_limit)
         self._qd_horizon = config.joint_velocity_horizon
         self._braking = np.array(config.joint_braking_acceleration)
+        self._qd_limit2, self._braking2 = np.tile(self._qd_limit, 2), np.tile(2.0 * self._braking, 2)  # (up, down)
         self._ik_speed_change = self._braking * config.dt * config.dt  # of the per-step reference move
         margin = config.joint_position_margin
         self._guard_q_min, self._guard_q_max = self.model.q_min + margin, self.model.q_max - margin
@@ -574,14 +580,12 @@ class Controller:
         acceleration can still be taken back to 0 at the jerk j = share * tau_rate_max / M_ii the
         torque rate limit allows; past the bound, braking at m / horizon."""
         jerk = JERK_SHARE * self.config.tau_rate_max / np.diag(dyn.M)
-        qd_high = np.minimum(self._qd_limit, np.sqrt(2.0 * self._braking * np.maximum(self._guard_q_max - q, 0.0)))
-        qd_low = np.minimum(self._qd_limit, np.sqrt(2.0 * self._braking * np.maximum(q - self._guard_q_min, 0.0)))
-
-        def bound(margin):
-            ahead = np.minimum(margin / self._qd_horizon, np.sqrt(2.0 * jerk * np.maximum(margin, 0.0)))
-            return np.where(margin < 0.0, margin / self._qd_horizon, ahead)
-
-        return -bound(qd_low + qd), bound(qd_high - qd)
+        # the speed bound toward each limit (up: the first 7, down: the last 7), the speed left to it
+        room = np.maximum(np.concatenate((self._guard_q_max - q, q - self._guard_q_min)), 0.0)
+        left = np.minimum(self._qd_limit2, np.sqrt(self._braking2 * room)) - np.concatenate((qd, -qd))
+        bound = np.minimum(left / self._qd_horizon, np.sqrt(2.0 * np.concatenate((jerk, jerk)) * np.maximum(left, 0.0)))
+        bound = np.where(left < 0.0, left / self._qd_horizon, bound)
+        return -bound[7:], bound[:7]
 
     def _guard_joint_velocity(self, dyn: Dynamics, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                               low: np.ndarray, high: np.ndarray) -> np.ndarray:
