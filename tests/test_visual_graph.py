@@ -102,7 +102,9 @@ def test_visual_graph_refuses_to_start_without_a_checkpoint(env_vars, tmp_path):
     for s in (*SETS, "recorder.enabled=false"):
         cmd += ["--set", s]
     result = subprocess.run(cmd, env=env_vars, capture_output=True, text=True, timeout=180)
-    assert "needs a checkpoint" in result.stdout + result.stderr
+    # the launcher's check of the whole graph refuses it before any node starts: one line, exit 2
+    assert "parameter 'checkpoint'" in result.stderr and "needs an existing checkpoint" in result.stderr
+    assert result.returncode == 2, result.stderr
 
 
 def image_msg(t_ns: int, depth: np.ndarray, encoding: str = "32FC1") -> Image:
