@@ -18,7 +18,7 @@ def test_fresh_commands_are_applied_and_a_silent_controller_is_held_once():
     dog = EffortWatchdog(0.1)
     assert dog.holding
     tau, event = dog.select(0.0, 100.0, HOLD)  # before the first command: a quiet hold
-    assert tau is HOLD and event is None
+    assert tau is HOLD and event is None and not dog.reported
     dog.receive(TAU, 0.0, 100.001)
     tau, event = dog.select(DT, 100.004, HOLD)
     np.testing.assert_array_equal(tau, TAU)
@@ -41,7 +41,7 @@ def test_fresh_commands_are_applied_and_a_silent_controller_is_held_once():
     k, event = events[0]
     assert event.holding and 0.49 <= k * DT <= 0.51 and event.time == k * DT
     assert "0.396 s" in event.message and "effort_timeout 0.1" in event.message
-    assert dog.holding and dog.holds == 1 and dog.held_steps == 1 + 200 - k  # (and the wait for the first)
+    assert dog.holding and dog.reported and dog.holds == 1 and dog.held_steps == 1 + 200 - k  # (and the first wait)
     # commands resume (a restarted controller answers the current state): handed back, reported once
     dog.receive(TAU, 200 * DT, 100.8)
     tau, event = dog.select(201 * DT, 100.804, HOLD)

@@ -73,6 +73,11 @@ class EffortWatchdog:
     def holding(self) -> bool:
         return self._holding
 
+    @property
+    def reported(self) -> bool:
+        """Holding for a reason reported (a Transition), not just waiting for an episode's first command."""
+        return self._holding and self._hold_started is not None
+
     def select(self, now: float, wall: float, hold: np.ndarray) -> tuple[np.ndarray, Transition | None]:
         """The torque to apply at the physics step from robot time `now` (s), wall time `wall` (s): the
         latest command if fresh, else `hold`; and the Transition, if this step starts or ends a hold."""

@@ -281,7 +281,7 @@ class SimulatorNode(Node):
         """The robot's status on diagnostics: whether it applies effort commands or holds, and why."""
         dog = self.watchdog
         status = DiagnosticStatus(name="simulator: effort commands", hardware_id="panda (simulated)")
-        status.level = DiagnosticStatus.WARN if dog.holding else DiagnosticStatus.OK
+        status.level = DiagnosticStatus.WARN if dog.reported else DiagnosticStatus.OK  # (not for the start's wait)
         status.message = f"holding: {dog.reason}" if dog.holding else "applying effort commands"
         timeout = ("effort_timeout", self.effort_timeout) if self.mode == "free_running" else \
             ("command_timeout", self.command_timeout)
@@ -366,7 +366,7 @@ class SimulatorNode(Node):
             if ready and self.wait_for_recorder:
                 ready = all(pub.get_subscription_count() > 0 for pub in
                             (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub, self.metrics_pub,
-                             self.cloud_pub))
+                             self.cloud_pub, self.status_pub))
                 # The recorder subscribes to a topic only once it has discovered its writer, which can
                 # lag the simulator's own discovery of that writer by seconds (a CI bag lost its first
                 # 0.75 s of effort commands); without /clock it drops everything (no sim time yet).
