@@ -34,7 +34,11 @@ class ScriptedConfig:
     insert_depth: float = 0.025  # m below the pile top, of the tool's lowest point (of the TCP without a mesh)
     drag_length: float = 0.15  # m along the mouth direction
     back_off: float = 0.10  # m: the dig starts this far behind the pile centre
-    curl_angle: float = np.radians(60.0)  # rad: turns the mouth up
+    # rad: turns the mouth up. 40 deg, not 60: from the default posture the curl turns joint 7, and
+    # since the controller keeps joints inside their ranges and speed limits (issue 24) a 60 deg curl
+    # stalls 0.015 rad short of joint 7's limit until its phase times out (the main job's episode
+    # kept 0.0005 L instead of 0.030); at 40 deg it ends 0.09 rad short and keeps 0.020 L.
+    curl_angle: float = np.radians(40.0)
     lift_height: float = 0.30  # m above the pile top (inside the reward band 0.15 .. 0.85)
     position_tolerance: float = 0.012  # m: a phase's target counts as reached
     angle_tolerance: float = np.radians(6.0)
