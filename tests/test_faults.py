@@ -184,6 +184,26 @@ def node_pid(lines: list[str], name: str) -> int:
     return int(re.search(rf"\[graph\] started {name}: .* \(pid (\d+)\)", "".join(lines)).group(1))
 
 
+def kill_node_of_graph(cmd: list[str], env: dict, marker: str, timeout: float, node: str,
+                       after: float = 0.0) -> str:
+    """Start the graph, wait for `marker`, `after` seconds more, SIGKILL `node`; the launcher's whole
+    output once it has stopped. Asserts that it names the killed node and that every other node
+    exited 0."""
+    graph, lines = graph_until(cmd, env, marker, timeout=timeout)
+    try:
+        time.sleep(after)
+        os.killpg(node_pid(lines, node), signal.SIGKILL)
+        out, _ = graph.communicate(timeout=120)
+    finally:
+        if graph.poll() is None:
+            os.killpg(graph.pid, signal.SIGKILL)
+    out = "".join(lines) + out
+    assert f"[graph] shutting down: {node} finished (exit code -9)" in out, out[-4000:]
+    codes = dict(re.findall(r"(\w+) rc=(-?\d+)", out.split("[graph] stopped: ")[1].splitlines()[0]))
+    assert codes.pop(node) == "-9" and set(codes.values()) == {"0"}, codes
+    return out
+
+
 def test_a_policy_acting_nan_is_held_then_the_simulator_dies_mid_episode(bad_policies, tmp_path, ros_env):
     from test_graph import read, stamp
     bag = tmp_path / "bag"
@@ -191,20 +211,9 @@ def test_a_policy_acting_nan_is_held_then_the_simulator_dies_mid_episode(bad_pol
     for s in [*GRAPH_SMALL, "simulator.episode_duration=30.0", "policy.agent=dreamer",
               f"policy.checkpoint={bad_policies['overflow']}", f"recorder.output={bag}"]:
         cmd += ["--set", s]
-    graph, lines = graph_until(cmd, dict(ros_env, REGOLITH_CACHE=str(tmp_path / "cache")), "refusing the agent's action",
-                               timeout=180)
-    try:
-        time.sleep(3.0)  # seconds of the episode, held
-        os.killpg(node_pid(lines, "simulator"), signal.SIGKILL)
-        out, _ = graph.communicate(timeout=120)
-    finally:
-        if graph.poll() is None:
-            os.killpg(graph.pid, signal.SIGKILL)
-    out = "".join(lines) + out
-    # the graph says what happened, and nothing but the simulator crashed
-    assert "[graph] shutting down: simulator finished (exit code -9)" in out, out[-4000:]
-    codes = dict(re.findall(r"(\w+) rc=(-?\d+)", out.split("[graph] stopped: ")[1].splitlines()[0]))
-    assert codes.pop("simulator") == "-9" and set(codes.values()) == {"0"}, codes
+    # the graph says what happened, and nothing but the simulator crashed (3 s of the episode held first)
+    out = kill_node_of_graph(cmd, dict(ros_env, REGOLITH_CACHE=str(tmp_path / "cache")), "refusing the agent's action",
+                             180, "simulator", after=3.0)
     assert out.count("refusing the agent's action") == 1, out[-4000:]  # logged once, not per tick
     assert re.search(r"\[policy\].* 0 actions \(0 skipped, \d+ resent, [1-9]\d* non-finite held", out), out[-3000:]
     assert "controller stopped (zero torque sent)" in out
@@ -226,17 +235,7 @@ def test_killing_the_trainer_mid_run_stops_the_graph_cleanly(tmp_path, ros_env):
               "trainer.preset=debug", "trainer.config={run: {batch_size: 4, batch_length: 8, train_ratio: 16}}",
               "trainer.steps=100000", f"recorder.output={tmp_path / 'bag'}"]:
         cmd += ["--set", s]
-    graph, lines = graph_until(cmd, dict(ros_env, REGOLITH_CACHE=str(tmp_path / "cache")), "episode 2:", timeout=240)
-    try:
-        os.killpg(node_pid(lines, "trainer"), signal.SIGKILL)
-        out, _ = graph.communicate(timeout=120)
-    finally:
-        if graph.poll() is None:
-            os.killpg(graph.pid, signal.SIGKILL)
-    out = "".join(lines) + out
-    assert "[graph] shutting down: trainer finished (exit code -9)" in out, out[-4000:]
-    codes = dict(re.findall(r"(\w+) rc=(-?\d+)", out.split("[graph] stopped: ")[1].splitlines()[0]))
-    assert codes.pop("trainer") == "-9" and set(codes.values()) == {"0"}, codes
+    out = kill_node_of_graph(cmd, dict(ros_env, REGOLITH_CACHE=str(tmp_path / "cache")), "episode 2:", 240, "trainer")
     # lockstep: the simulator waited for the dead trainer's commands (nothing moved) and stopped cleanly
     assert re.search(r"\[simulator\].* stopped after \d+ steps", out) and "controller stopped" in out, out[-3000:]
     assert (tmp_path / "bag" / "metadata.yaml").is_file()
