@@ -200,13 +200,18 @@ def parse_set(items) -> dict:
     return out
 
 
+def suite_runs(args) -> tuple[list[str], list[int]]:
+    """A suite's tasks and seeds from --tasks and --seeds; an unknown task fails before anything starts."""
+    tasks = [t for t in args.tasks.split(',') if t]
+    for task in tasks:
+        dmc_task(task)
+    return tasks, [int(x) for x in str(args.seeds).split(',') if x != '']
+
+
 def run_suite(args, argv) -> dict:
     """One child process per task and seed (the card has room for several), each writing
     OUT/<task>_s<seed>; waits for all and prints their progress every --poll seconds."""
-    tasks = [t for t in args.tasks.split(',') if t]
-    seeds = [int(x) for x in str(args.seeds).split(',') if x != '']
-    for task in tasks:
-        dmc_task(task)                       # fail before starting anything
+    tasks, seeds = suite_runs(args)
     args.out.mkdir(parents=True, exist_ok=True)
     # the children get every argument but the suite's own
     rest, skip = [], False
@@ -278,11 +283,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     overrides = parse_set(args.set)
     if args.tasks and args.parallel == 'threads':
-        tasks = [t for t in args.tasks.split(',') if t]
-        for task in tasks:
-            dmc_task(task)                       # fail before starting anything
-        seeds = [int(x) for x in str(args.seeds).split(',') if x != '']
-        return run_threads(args, overrides, tasks, seeds,
+        return run_threads(args, overrides, *suite_runs(args),
                            ' '.join(['python', 'benchmarks/bench_dmc.py', *(sys.argv[1:] if argv is None else argv)]))
     if args.tasks:
         return run_suite(args, list(sys.argv[1:] if argv is None else argv))
