@@ -1,0 +1,67 @@
+#!/usr/bin/env python3
+"""Are two rosbag2 MCAP bags the same run? Compares every topic's message count and payloads.
+
+A restructuring that promises "behaviour unchanged" proves it on a lockstep bag (its payloads are
+bit-reproducible on one CPU): record one before and one after, then
+
+    python scripts/compare_bags.py runs/before/bag runs/after/bag [--ignore /new_topic ...]
+
+prints one line a topic (count, sha256 of its serialized payloads in log order, same or differs)
+and exits 0 when every topic present in either bag (less --ignore) has identical payloads, 1 when
+one differs, 2 on bad input. Log and publish times are not compared (wall-clock dependent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+
+def topic_digests(bag: Path) -> dict[str, tuple[int, str]]:
+    """{topic: (message count, sha256 over its payloads)} of every .mcap file of a bag folder."""
+    files = sorted(bag.glob('*.mcap')) if bag.is_dir() else [bag]
+    if not files:
+        raise FileNotFoundError(f'no .mcap file in {bag}')
+    hashes: dict[str, hashlib._Hash] = {}
+    counts: dict[str, int] = {}
+    for path in files:
+        with open(path, 'rb') as stream:
+            for _, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+                h = hashes.setdefault(channel.topic, hashlib.sha256())
+                h.update(len(message.data).to_bytes(8, 'little'))
+                h.update(message.data)
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return {t: (counts[t], hashes[t].hexdigest()) for t in hashes}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('before', type=Path)
+    ap.add_argument('after', type=Path)
+    ap.add_argument('--ignore', action='append', default=[], help='a topic to leave out (repeatable)')
+    args = ap.parse_args(argv)
+    try:
+        a, b = topic_digests(args.before), topic_digests(args.after)
+    except (OSError, ValueError) as exc:  # mcap raises ValueError subclasses on a corrupt file
+        print(f'compare_bags: {exc}', file=sys.stderr)
+        return 2
+    same = True
+    for topic in sorted(set(a) | set(b)):
+        if topic in args.ignore:
+            print(f'{topic}: ignored')
+            continue
+        ca, ha = a.get(topic, (0, '-'))
+        cb, hb = b.get(topic, (0, '-'))
+        ok = ca == cb and ha == hb
+        same &= ok
+        print(f"{topic}: {ca} / {cb} messages, {'same' if ok else 'DIFFERS'} ({ha[:12]} / {hb[:12]})")
+    print('identical' if same else 'bags differ')
+    return 0 if same else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
