@@ -41,6 +41,7 @@ import warp as wp  # noqa: E402
 
 from bench_granular import DT, make_solver  # noqa: E402
 from regolith_sim import granular  # noqa: E402
+from regolith_sim.granular import contacts  # noqa: E402
 
 wp.set_module_options({"enable_backward": False, "fast_math": True})
 
@@ -60,7 +61,7 @@ def _pair_correction(xi: wp.vec3, dxi: wp.vec3, wi: float, ci: int, xj: wp.vec3,
     if dist < contact_dist:
         penetration = contact_dist - dist
         rel = dxi - dxj
-        corr = normal * penetration + granular._friction_correction(rel, normal, penetration, mu_s, mu_k)
+        corr = normal * penetration + contacts._friction_correction(rel, normal, penetration, mu_s, mu_k)
         return corr * (share * scale), 1
     gap = dist - contact_dist
     return -normal * (wp.min(cohesion_pull, gap) * share * scale), 0
@@ -219,7 +220,7 @@ def _two_phase(neighbors: wp.array(dtype=wp.int32), neighbor_count: wp.array(dty
             n_contacts += 1
             penetration = contact_dist - dist
             rel = dxi - (xj - x_prev[j])
-            corr = normal * penetration + granular._friction_correction(rel, normal, penetration, mu_s, mu_k)
+            corr = normal * penetration + contacts._friction_correction(rel, normal, penetration, mu_s, mu_k)
             correction += corr * weight
         elif cohesion_pull > 0.0:
             correction -= normal * (wp.min(cohesion_pull, dist - contact_dist) * weight)
@@ -273,11 +274,11 @@ def main() -> None:
     pos_w = wp.zeros(n, dtype=wp.vec4, device=dev)
     prev_c = wp.zeros(n, dtype=wp.vec4, device=dev)
     wp.launch(_pack, n, [solver.x, solver.x_prev, solver.inv_mass, solver.counts_prev, pos_w, prev_c], device=dev)
-    wp.launch(granular._particle_contacts, n, args_solver, device=dev)
+    wp.launch(contacts._particle_contacts, n, args_solver, device=dev)
     expected = reference.numpy()
     scale = float(np.abs(expected).max())
 
-    variants = {"solver": lambda bd=256: wp.launch(granular._particle_contacts, n, args_solver, device=dev,
+    variants = {"solver": lambda bd=256: wp.launch(contacts._particle_contacts, n, args_solver, device=dev,
                                                    block_dim=bd)}
     outputs = {}
     two_phase_delta = wp.zeros(n, dtype=wp.vec3, device=dev)

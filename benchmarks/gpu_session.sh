@@ -70,7 +70,7 @@ PYTHONPATH=$new_path python -m pytest -q -p no:cacheprovider -rf tests/test_gran
 check "granular tests"
 part "granular tests, 2 x 4 as the default"
 rm -rf /tmp/regolith_sim_2x4 && cp -r "$ROOT/regolith_sim" /tmp/regolith_sim_2x4
-sed -i 's/^    substeps: int = 4 /    substeps: int = 2 /' /tmp/regolith_sim_2x4/regolith_sim/granular.py
+sed -i 's/^    substeps: int = 4 /    substeps: int = 2 /' /tmp/regolith_sim_2x4/regolith_sim/granular/config.py
 path_2x4=${new_path/$ROOT\/regolith_sim:/\/tmp\/regolith_sim_2x4:}  # the copy instead of this regolith_sim
 PYTHONPATH=$path_2x4 python -c \
   "from regolith_sim.granular import GranularConfig as G; import regolith_sim; print(regolith_sim.__file__, G().substeps, G().iterations)"

@@ -13,11 +13,30 @@ import pytest
 import warp as wp
 from conftest import private_regolith_cache
 
-from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry, _mark_quiet
+from regolith_sim.granular import GranularConfig, GranularSolver, TerrainGrid, ToolGeometry
+from regolith_sim.granular.contacts import _mark_quiet
 from regolith_sim.pile import PileConfig, settled_pile, spawn_pyramid, terrain_height
 
 G_MOON = 1.625
 DT = 1.0 / 250.0
+
+
+def test_kernels_form_one_warp_module_with_the_package_options():
+    """The package's kernels and functions, defined in several files, register in one Warp module, so
+    they compile together once (one kernel cache entry) under one set of options: a kernel left in
+    its file's own module would compile without fast math or with adjoints."""
+    import importlib  # noqa: PLC0415
+    import pkgutil  # noqa: PLC0415
+
+    import regolith_sim.granular as package  # noqa: PLC0415
+    found = []
+    for info in pkgutil.iter_modules(package.__path__):
+        module = importlib.import_module(f"{package.__name__}.{info.name}")
+        found += [v for v in vars(module).values() if isinstance(v, (wp.Kernel, wp.Function))]
+    assert len(found) >= 22, found  # 15 kernels and 7 functions when this test was written
+    assert {k.module.name for k in found} == {package.__name__}
+    options = wp.get_module_options(package)
+    assert options["enable_backward"] is False and options["fast_math"] is True
 
 
 def flat_terrain(z=-0.15, origin=(0.05, -0.45), n=181, cell=0.005) -> TerrainGrid:
