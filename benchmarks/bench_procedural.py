@@ -50,7 +50,7 @@ def main(argv=None) -> dict:
     scoop.tool_from_seed(10**9)  # warm-up: imports, manifold3d's first call
     sample_s, build_s, total_s, faces, valid = [], [], [], [], 0
     for seed in range(args.tools):
-        scoop._layout.cache_clear()  # time the full path, no cached layouts
+        scoop.layout._layout.cache_clear()  # time the full path, no cached layouts
         t0 = time.perf_counter()
         params = scoop.sample_tool_params(np.random.default_rng(seed))
         t1 = time.perf_counter()

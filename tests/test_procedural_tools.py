@@ -47,7 +47,7 @@ def sweep_params() -> list[tuple[str, ScoopParams]]:
         wear = dict(edge_blunting=0.0025, tooth_broken_fraction=0.35, tooth_missing_fraction=0.15,
                     material_loss=0.8, floor_abrasion=0.4, wear_seed=s)
         variant = dataclasses.replace(p, has_teeth=True, has_lip=s % 2 == 0, **(wear if s % 3 else {}))
-        layout = scoop._Layout(variant, check=False)
+        layout = scoop.layout._Layout(variant, check=False)
         fit = int(variant.tooth_span * layout.cutting_edge_length() * 0.9 / variant.tooth_width)
         variant = dataclasses.replace(variant, tooth_count=max(1, min(variant.tooth_count, fit)))
         out.append((f"variant:{s}", variant))
@@ -170,7 +170,7 @@ def test_sdf_grid_is_exact_near_the_surface():
 
 def test_same_seed_gives_bit_identical_tool():
     first = tool_from_seed(12345)
-    scoop._layout.cache_clear()
+    scoop.layout._layout.cache_clear()
     second = tool_from_seed(12345)
     assert tool_hash(first) == tool_hash(second)
     assert first.params == second.params
