@@ -644,3 +644,51 @@ def test_benchmark_script_runs(tmp_path):
     assert result['latency']['paper_proprio']['eager']['median_ms'] > 0
     assert result['throughput']['eager']['env_steps_per_s'] > 0
     assert result['replay_memory_2.5M']['paper_visual']['total_gib'] > 0
+
+
+def test_dreamer_modules_import_each_other_without_a_cycle():
+    """The import graph of dreamer/ (module-level and deferred imports alike) is acyclic: config
+    below everything, the deployed policy below the agent that extends it, the trainer on top."""
+    import ast
+    from pathlib import Path
+
+    import regolith_policy.dreamer as package
+    root = Path(package.__file__).parent
+    graph = {}
+    for path in root.glob('*.py'):
+        if path.name == '__init__.py':
+            continue
+        graph[path.stem] = {node.module.split('.')[0] for node in ast.walk(ast.parse(path.read_text()))
+                            if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module}
+    assert {'agent', 'config', 'policy', 'models'} <= set(graph)
+    done, path = set(), []
+
+    def visit(name):
+        assert name not in path, f'import cycle: {" -> ".join(path[path.index(name):] + [name])}'
+        if name in done:
+            return
+        path.append(name)
+        for dep in sorted(graph.get(name, ())):
+            visit(dep)
+        path.pop()
+        done.add(name)
+
+    for name in sorted(graph):
+        visit(name)
+
+
+def test_config_imports_without_torch():
+    """Readers of a checkpoint's config.json need no torch: dreamer/config.py, loaded alone (not
+    through the package, which imports the agent), builds a config with no torch module loaded."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import regolith_policy.dreamer.config as config
+    code = ('import importlib.util, sys; '
+            f"spec = importlib.util.spec_from_file_location('dreamer_config', {str(Path(config.__file__))!r}); "
+            'module = importlib.util.module_from_spec(spec); sys.modules[spec.name] = module; '
+            'spec.loader.exec_module(module); '
+            "module.make_config('debug'); print([m for m in sys.modules if m.split('.')[0] == 'torch'][:3])")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == '[]', out.stdout

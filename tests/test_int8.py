@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from regolith_policy.dreamer import Agent, Space, int8, load_policy, make_config
-from regolith_policy.dreamer.agent import Policy
+from regolith_policy.dreamer.policy import Policy
 from regolith_policy.dreamer.int8 import Int8BlockLinear, Int8Linear, _has_vnni, available, backend, quantize_int8_
 from regolith_policy.dreamer.networks import BlockLinear, Linear
 

@@ -4,7 +4,9 @@
     networks.py       RMSNorm, fan-in truncated-normal init, (block-)linear, MLP, CNN enc/dec
     distributions.py  symlog, two-hot, unimix categorical, bounded normal, Bernoulli
     rssm.py           block-GRU RSSM with 32 categorical latents
-    agent.py          world model, actor, critic; policy(carry, obs, mode) and train(batch)
+    models.py         encoder, decoder, reward / continue / critic heads, actor; the modelled keys
+    policy.py         the deployed policy: policy(carry, obs, mode); CUDA graph, compile, int8 acting
+    agent.py          Policy plus world model, critic, losses and train(batch); parameter counts
     optim.py          AGC + LaProp with warmup
     replay.py         uniform + online replay with replay context and latent write-back
     checkpoint.py     safetensors checkpoints and the inference-only export
@@ -18,10 +20,10 @@ Shape legend used in comments throughout:
     F = D + S * C model features      K two-hot bins (255)      U MLP units
 """
 
-from .agent import Agent, Policy, lambda_return, load_policy
+from .agent import Agent, lambda_return, parameter_counts
 from .checkpoint import CheckpointError
-from .config import (PAPER_SPACES, PRESETS, PROPRIO_SPACE, VISUAL_SPACE, Config, Space,
-                     make_config, parameter_counts)
+from .config import PAPER_SPACES, PRESETS, PROPRIO_SPACE, VISUAL_SPACE, Config, Space, make_config
+from .policy import Policy, load_policy
 from .replay import Replay, memory_report
 from .trainer import Trainer, evaluate, plot_curve
 

@@ -1,4 +1,5 @@
-"""One config for the DreamerV3 agent: a defaults block, size presets and the parameter count.
+"""One config for the DreamerV3 agent: a defaults block and size presets (their parameter counts:
+agent.parameter_counts, which builds the agent on the meta device; this file stays torch-free).
 
 The defaults are the current official DreamerV3 (danijar/dreamerv3, configs.yaml `defaults`), the
 model dimensions of its 200M preset included. `make_config(preset, overrides)` applies a preset and
@@ -189,7 +190,7 @@ PRESETS: dict[str, dict] = {
     '200M': _size(8192, 1024, 64, 64, 1024),
     # The paper's agents: the 100M dimensions with the excavation observations come to ~86M
     # parameters with 23 proprioceptive floats and ~130M with the CNN over two 128x128 depth maps
-    # (see PAPER_SPACES and parameter_counts).
+    # (see PAPER_SPACES and agent.parameter_counts).
     'paper_proprio': _size(6144, 768, 48, 48, 768),
     'paper_visual': _size(6144, 768, 48, 48, 768),
     # Runs on CPU in seconds; learns the toy tasks of the tests.
@@ -227,32 +228,3 @@ def make_config(preset: str = 'defaults', overrides: dict | None = None, **kw) -
             raise KeyError(f'unknown config section in {dotted!r}')
         _set(getattr(cfg, section), key, value, dotted)
     return cfg
-
-
-def parameter_counts(config: Config, obs_space: dict | None = None, act_dim: int | None = None,
-                     verbose: bool = False) -> dict[str, int]:
-    """Trainable parameters per part, the total, and the part needed to act (encoder, RSSM
-    without the prior, actor). Without spaces, the paper's spaces of the preset are used
-    (proprioceptive for the size presets)."""
-    from .agent import Agent  # late import: config stays torch-free for readers of the JSON
-    if obs_space is None:
-        obs_space, act_dim = PAPER_SPACES.get(config.preset, PAPER_SPACES['paper_proprio'])
-    agent = Agent(obs_space, act_dim, config, device='meta')
-    counts = agent.parameter_counts()
-    if verbose:
-        print(f'DreamerV3 {config.preset}: {counts["total"] / 1e6:.1f}M parameters')
-        for name, n in counts.items():
-            print(f'  {name:>10}: {n:>12,}')
-    return counts
-
-
-def print_parameter_table() -> None:
-    """Parameter counts of every preset with the proprioceptive and the visual spaces."""
-    spaces = {'proprio': PAPER_SPACES['paper_proprio'], 'visual': PAPER_SPACES['paper_visual']}
-    print(f'{"preset":>14} {"obs":>8} {"total":>9} {"world model":>12} {"actor":>8} '
-          f'{"critic":>8} {"to act":>8}')
-    for preset in PRESETS:
-        for name, (space, act_dim) in spaces.items():
-            c = parameter_counts(make_config(preset), space, act_dim)
-            print(f'{preset:>14} {name:>8} {c["total"] / 1e6:>8.2f}M {c["world_model"] / 1e6:>11.2f}M '
-                  f'{c["actor"] / 1e6:>7.2f}M {c["critic"] / 1e6:>7.2f}M {c["inference"] / 1e6:>7.2f}M')

@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .agent import FLAGS, Agent, agent_space
+from .agent import Agent
 from .config import Config
+from .models import FLAGS, agent_space
 from .replay import Replay
 
 CHECKPOINT = 'checkpoint.safetensors'
