@@ -33,7 +33,7 @@ class PileConfig:
     settle_median_speed: float = 0.01  # m/s
     settle_min_time: float = 0.5  # s, before the speed criterion may stop settling
     settle_max_time: float = 300.0  # s
-    # Pile formation can use shock propagation (granular.py), which stiffens stacks under the Jacobi
+    # Pile formation can use shock propagation (granular/contacts.py), which stiffens stacks under the Jacobi
     # solve. The episode solver runs without it, so a second phase lets the pile come to rest under the
     # episode's own solver, until the 99th percentile speed is below rest_speed (or rest_max_time).
     # Off (0, 1/m): with 20-60 a 10k-particle pile at mu 0.3 rests as steep as one at mu 0.9 (about
