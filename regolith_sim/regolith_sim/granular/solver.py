@@ -13,7 +13,10 @@ from regolith_sim.granular.tools import ToolInputs
 
 
 class GranularSolver(NeighbourLists, ToolInputs):
-    """Particles of `num_envs` environments, stepped together; CPU and CUDA with the same code."""
+    """Particles of `num_envs` environments, stepped together; CPU and CUDA with the same code.
+
+    Set-up, state and the physics step are here; the neighbour-list builds (NeighbourLists,
+    neighbours.py) and the tools' inputs (ToolInputs, tools.py) are mixed in and share its arrays."""
 
     def __init__(self, config: GranularConfig, num_envs: int, terrains: list[TerrainGrid],
                  pedestal: Pedestal = Pedestal(), device: str | None = None):
