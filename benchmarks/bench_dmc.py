@@ -259,7 +259,9 @@ def main(argv=None) -> dict:
     ap.add_argument('--seeds', default='0', help='comma-separated seeds of a suite')
     ap.add_argument('--poll', type=float, default=60.0, help='seconds between a suite\'s progress lines')
     ap.add_argument('--parallel', default='processes', choices=['processes', 'threads'],
-                    help="a suite's runs: one process each, or one thread and CUDA stream each in this process")
+                    help="a suite's runs: one process each, or one thread and CUDA stream each in this process "
+                         "(1.76x the throughput on an H200, but its runs do not learn: "
+                         "benchmarks/results/dmc_suite/2026-12-25_threads_check; do not use it for scores)")
     ap.add_argument('--set', action='append', metavar='SECTION.KEY=VALUE',
                     help='a DreamerV3 config override, e.g. loss.actor_grad=backprop (repeatable)')
     ap.add_argument('--frames', type=int, default=250_000, help='env frames to train for')
@@ -282,7 +284,16 @@ def main(argv=None) -> dict:
     ap.add_argument('--out', type=Path, default=ROOT / 'runs' / 'dmc')
     args = ap.parse_args(argv)
     overrides = parse_set(args.set)
+    try:  # a misspelt task or a missing dm_control fails here, in one line, before anything starts
+        if args.tasks or not args.plot_only:
+            suite_runs(args) if args.tasks else dmc_task(args.task)
+    except ImportError as exc:
+        ap.error(f'{exc}: dm_control is not installed (scripts/stage_dmc.sh stages it for the GPU machine)')
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.tasks and args.parallel == 'threads':
+        print('bench_dmc: WARNING --parallel threads runs have not learned (2026-12-25_threads_check); '
+              'their scores are not comparable', file=sys.stderr, flush=True)
         return run_threads(args, overrides, *suite_runs(args),
                            ' '.join(['python', 'benchmarks/bench_dmc.py', *(sys.argv[1:] if argv is None else argv)]))
     if args.tasks:
