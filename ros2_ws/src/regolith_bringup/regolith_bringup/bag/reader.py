@@ -1,8 +1,11 @@
 """BagReader: reads rosbag2 MCAP bags (a bag directory or a bare .mcap), tolerating damage.
 
-Messages are read by scanning the MCAP data section record by record (not through the summary),
-so a file without a summary - a recording that was killed, or a truncated copy - still gives
-every message up to the damage. What happens at the damage:
+Records are read by mcap's StreamReader over the data section (not through the summary), each
+chunk broken up by mcap with its CRC checked, so a file without a summary - a recording that was
+killed, or a truncated copy - still gives every message up to the damage. The mcap library stops
+at the first bad record with a bare exception; this module says where (the record's byte offset)
+and what (truncation or corruption), recovers the whole messages of a cut uncompressed chunk and,
+in recovery, goes on at the next intact chunk. What happens at the damage:
 
 * Structural damage (a record that does not parse, a chunk failing its CRC or decompression, an
   impossible record length) is always an error: in strict mode (the default) iteration yields
@@ -27,41 +30,47 @@ from __future__ import annotations
 
 import glob
 import heapq
+import io
 import logging
 import mmap
 import os
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Dict, Iterable, Iterator, List, NamedTuple, Optional, Tuple
+from typing import Dict, Iterable, Iterator, List, NamedTuple, Optional
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import (Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer,
+                          Header, Message, MessageIndex, Metadata, MetadataIndex, Schema, Statistics,
+                          SummaryOffset)
+from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
 
 from . import metadata as md
 from . import qos as qos_mod
-from .compression import decompress
 from .errors import BagCorruptError, BagError
 
 LOG = logging.getLogger('regolith_bringup.bag')
 
 MAGIC = b'\x89MCAP0\r\n'
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = \
-    0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = \
-    0x0B, 0x0C, 0x0D, 0x0E, 0x0F
-OPCODE_NAMES = {
-    OP_HEADER: 'Header', OP_FOOTER: 'Footer', OP_SCHEMA: 'Schema', OP_CHANNEL: 'Channel',
-    OP_MESSAGE: 'Message', OP_CHUNK: 'Chunk', OP_MESSAGE_INDEX: 'MessageIndex',
-    OP_CHUNK_INDEX: 'ChunkIndex', OP_ATTACHMENT: 'Attachment',
-    OP_ATTACHMENT_INDEX: 'AttachmentIndex', OP_STATISTICS: 'Statistics', OP_METADATA: 'Metadata',
-    OP_METADATA_INDEX: 'MetadataIndex', OP_SUMMARY_OFFSET: 'SummaryOffset',
-    OP_DATA_END: 'DataEnd'}
+RECORD_TYPES = {
+    Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+    Opcode.MESSAGE: Message, Opcode.CHUNK: Chunk, Opcode.MESSAGE_INDEX: MessageIndex,
+    Opcode.CHUNK_INDEX: ChunkIndex, Opcode.ATTACHMENT: Attachment,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex, Opcode.STATISTICS: Statistics,
+    Opcode.METADATA: Metadata, Opcode.METADATA_INDEX: MetadataIndex,
+    Opcode.SUMMARY_OFFSET: SummaryOffset, Opcode.DATA_END: DataEnd}
+OPCODE_OF = {cls: int(op) for op, cls in RECORD_TYPES.items()}
 FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
 RECORD_HEADER = 9
-_MSG_HEADER = struct.Struct('<HIQQ')  # channel_id, sequence, log_time, publish_time
-_CHUNK_HEADER = struct.Struct('<QQQI')  # start, end, uncompressed_size, uncompressed_crc
-_U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # times, uncompressed size and CRC, compression length, records length
+_U64 = struct.Struct('<Q')
 # A single record larger than this is taken as a damaged length field, not a real record.
 MAX_RECORD_LENGTH = 1 << 36
+# What mcap raises on bytes that do not parse (struct / UTF-8 errors come from its field readers).
+_PARSE_ERRORS = (McapError, ValueError, struct.error, UnicodeDecodeError, OverflowError)
 RECOVERY_HINT = ('the recording was not closed properly or the file was truncated; '
                  '`ros2 bag reindex <bag>` writes metadata.yaml for what can be read')
 
@@ -74,27 +83,6 @@ class BagMessage(NamedTuple):
     data: bytes
     log_time: int
     publish_time: int
-
-
-@dataclass
-class Schema:
-    id: int
-    name: str
-    encoding: str
-    data: bytes
-
-
-@dataclass
-class Channel:
-    id: int
-    schema_id: int
-    topic: str
-    message_encoding: str
-    metadata: Dict[str, str]
-
-
-class _Malformed(Exception):
-    pass
 
 
 class _Damage(Exception):
@@ -116,131 +104,81 @@ class DamagedRange:
     final: bool = False
 
 
-# --- low-level parsing -----------------------------------------------------------------------
-
-def _u16(buf, pos, end):
-    if pos + 2 > end:
-        raise _Malformed('field runs past the end of its record')
-    return _U16.unpack_from(buf, pos)[0], pos + 2
-
-
-def _u32(buf, pos, end):
-    if pos + 4 > end:
-        raise _Malformed('field runs past the end of its record')
-    return _U32.unpack_from(buf, pos)[0], pos + 4
+def _reason(error: BaseException) -> str:
+    if isinstance(error, CRCValidationError):
+        return 'chunk fails its CRC check'
+    if isinstance(error, UnicodeDecodeError):
+        return 'a string field is not valid UTF-8'
+    text = str(error)
+    return f'{type(error).__name__}: {text}' if text else type(error).__name__
 
 
-def _u64(buf, pos, end):
-    if pos + 8 > end:
-        raise _Malformed('field runs past the end of its record')
-    return _U64.unpack_from(buf, pos)[0], pos + 8
-
-
-def _bytes(buf, pos, end, length):
-    if length < 0 or pos + length > end:
-        raise _Malformed(f'a {length}-byte field runs past the end of its record')
-    return bytes(buf[pos:pos + length]), pos + length
-
-
-def _string(buf, pos, end):
-    length, pos = _u32(buf, pos, end)
-    raw, pos = _bytes(buf, pos, end, length)
+def _chunk_records(chunk: Chunk) -> list:
+    """A chunk's records, decompressed and CRC-checked by mcap (get_chunk_data_stream) and read
+    by its StreamReader; unlike mcap's breakup_chunk, a size field that disagrees with the data
+    or a record cut by the chunk's end is damage, not a short message."""
     try:
-        return raw.decode('utf-8'), pos
-    except UnicodeDecodeError:
-        raise _Malformed('a string field is not valid UTF-8') from None
+        stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    except _PARSE_ERRORS as e:  # a bad CRC, an unknown compression
+        raise _Malformed(_reason(e)) from None
+    except Exception as e:  # noqa: BLE001 - zstandard.ZstdError, lz4's RuntimeError
+        raise _Malformed(f'{chunk.compression} decompression failed: {e}') from None
+    if size != chunk.uncompressed_size:
+        raise _Malformed(f'chunk decompresses to {size} bytes, header says {chunk.uncompressed_size}')
+    out = []
+    data = io.BytesIO(stream.read(size) if size else b'')  # one layer of reads, not two: faster
+    records = StreamReader(data, skip_magic=True, record_size_limit=MAX_RECORD_LENGTH).records
+    while True:
+        start = data.tell()
+        try:
+            out.append(next(records))
+        except EndOfFile:
+            if start == size:
+                return out  # the chunk's end, between records
+            raise _Malformed('a record inside the chunk runs past its end') from None
+        except _PARSE_ERRORS as e:
+            raise _Malformed(f'a record inside the chunk does not parse: {_reason(e)}') from None
 
 
-def _string_map(buf, pos, end):
-    length, pos = _u32(buf, pos, end)
-    stop = pos + length
-    if stop > end:
-        raise _Malformed('a map field runs past the end of its record')
-    out = {}
-    while pos < stop:
-        key, pos = _string(buf, pos, stop)
-        value, pos = _string(buf, pos, stop)
-        out[key] = value
-    return out, pos
+class _Malformed(Exception):
+    pass
 
 
-def _parse_schema(buf, pos, end) -> Schema:
-    sid, pos = _u16(buf, pos, end)
-    name, pos = _string(buf, pos, end)
-    encoding, pos = _string(buf, pos, end)
-    length, pos = _u32(buf, pos, end)
-    data, pos = _bytes(buf, pos, end, length)
-    return Schema(sid, name, encoding, data)
-
-
-def _parse_channel(buf, pos, end) -> Channel:
-    cid, pos = _u16(buf, pos, end)
-    schema_id, pos = _u16(buf, pos, end)
-    topic, pos = _string(buf, pos, end)
-    encoding, pos = _string(buf, pos, end)
-    meta, pos = _string_map(buf, pos, end)
-    return Channel(cid, schema_id, topic, encoding, meta)
-
-
-def _parse_metadata(buf, pos, end) -> Tuple[str, Dict[str, str]]:
-    name, pos = _string(buf, pos, end)
-    meta, pos = _string_map(buf, pos, end)
-    return name, meta
-
-
-def _check_message_index(buf, pos, end) -> None:
-    # Not needed to read messages, but a damaged one means the bytes around it are suspect.
-    _cid, pos = _u16(buf, pos, end)
-    length, pos = _u32(buf, pos, end)
-    if pos + length != end or length % 16:
-        raise _Malformed('inconsistent lengths')
-
-
-@dataclass
-class _Statistics:
-    message_count: int
-    message_start_time: int
-    message_end_time: int
-    channel_message_counts: Dict[int, int]
-
-
-def _parse_statistics(buf, pos, end) -> _Statistics:
-    message_count, pos = _u64(buf, pos, end)
-    pos += 2 + 4 + 4 + 4 + 4  # schema, channel, attachment, metadata, chunk counts
-    start, pos = _u64(buf, pos, end)
-    stop, pos = _u64(buf, pos, end)
-    length, pos = _u32(buf, pos, end)
-    counts = {}
-    limit = pos + length
-    if limit > end:
-        raise _Malformed('statistics map runs past the end of its record')
-    while pos < limit:
-        cid, pos = _u16(buf, pos, limit)
-        count, pos = _u64(buf, pos, limit)
-        counts[cid] = count
-    return _Statistics(message_count, start, stop, counts)
+def _item(record) -> Optional[tuple]:
+    """The scan item of a record (see _FileScan), None for records that carry no item."""
+    if isinstance(record, Message):
+        return ('message', record.channel_id, record.log_time, record.publish_time, record.data)
+    if isinstance(record, Schema):
+        return ('schema', record)
+    if isinstance(record, Channel):
+        return ('channel', record)
+    if isinstance(record, Metadata):
+        return ('metadata', record.name, record.metadata)
+    return None
 
 
 # --- scanning ---------------------------------------------------------------------------------
 
 class _FileScan:
-    """Sequential scan of one .mcap file's data section.
+    """Sequential scan of one .mcap file's data section with mcap's StreamReader.
 
     Yields ('schema', Schema) / ('channel', Channel) / ('message', channel_id, log_time,
-    publish_time, start, end, buf) / ('metadata', name, map) items; message data is buf[start:end].
-    Raises _Damage at the first damage, or when the file ends without DataEnd / footer.
+    publish_time, data) / ('metadata', name, map) items (mcap.records types). Raises _Damage at
+    the first damage, or when the file ends without DataEnd / footer. `offset`: where the record
+    being read starts.
     """
 
-    def __init__(self, path: str):
-        self.path = path
+    def __init__(self, path: str, mm, size: int):
+        self.path, self.mm, self.size = path, mm, size
         self.offset = 0
         self._known: Optional[List[int]] = None
 
-    def items(self, mm, size: int, damage: Optional[List['DamagedRange']] = None,
+    def items(self, damage: Optional[List['DamagedRange']] = None,
               chunk_offsets: Iterable[int] = ()) -> Iterator[tuple]:
         """The items (class doc). With a `damage` list (recovery), a damaged record does not end
         the scan: it is noted there and the scan goes on at the next intact chunk (its CRC checked),
         found through `chunk_offsets` (the summary's chunk index) or by searching the bytes."""
+        mm, size = self.mm, self.size
         if size < len(MAGIC) and MAGIC.startswith(bytes(mm[:size])):
             raise _Damage('truncated', 0, 'the file ends inside the MCAP magic bytes')
         if mm[:len(MAGIC)] != MAGIC:
@@ -248,24 +186,15 @@ class _FileScan:
         off = len(MAGIC)
         first = True
         known = sorted(chunk_offsets)
-        self._known = known if damage is not None else None  # recovering: see _record
+        self._known = known if damage is not None else None  # recovering: see _classify
         while True:
-            self.offset = off
-            if off == size:
-                raise _Damage('no_footer', off, 'the file ends without the MCAP summary and '
-                                                'footer')
             try:
-                for item in self._record(mm, off, size, first):
-                    if item[0] == 'end':
-                        off = item[1]
-                        break
-                    yield item
-                else:
-                    return  # DataEnd or Footer: the summary section follows, the data is complete
+                yield from self._records(off, first)
+                return  # DataEnd or Footer: the summary section follows, the data is complete
             except _Damage as d:
                 if damage is None or d.kind == 'no_footer':
                     raise
-                resume = self._resync(mm, size, off, known)
+                resume = self._resync(d.offset, known)
                 if resume is None:
                     if d.kind == 'truncated':
                         raise  # a file cut short: the reader's truncation policy applies
@@ -275,234 +204,201 @@ class _FileScan:
                 off = resume
             first = False
 
-    def _record(self, mm, off: int, size: int, first: bool) -> Iterator[tuple]:
-        """The items of the record at off, then ('end', next offset); returns without 'end' at
-        DataEnd / Footer. Raises _Damage."""
-        if off + RECORD_HEADER > size:
-            raise _Damage('truncated', off, 'the file ends inside a record header')
-        opcode = mm[off]
-        length = _U64.unpack_from(mm, off + 1)[0]
-        name = OPCODE_NAMES.get(opcode)
-        if name is None and opcode < 0x80:  # 0x80-0xff are private records: skippable
-            raise _Damage('corrupt', off, f'invalid record opcode 0x{opcode:02x}')
+    def _records(self, off: int, first: bool) -> Iterator[tuple]:
+        """The items of the records from `off` on, until DataEnd / Footer. Raises _Damage."""
+        mm = self.mm
+        mm.seek(off)  # the mmap is the stream: a damaged length reads what is there, no more
+        records = StreamReader(mm, skip_magic=True, emit_chunks=True,
+                               record_size_limit=MAX_RECORD_LENGTH).records
+        while True:
+            self.offset = start = mm.tell()
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except _PARSE_ERRORS as e:
+                yield from self._classify(self._past_private(start), first, e)  # raises
+            start = self._past_private(start)
+            opcode, length = mm[start], _U64.unpack_from(mm, start + 1)[0]
+            if mm.tell() != start + RECORD_HEADER + length and opcode == OPCODE_OF.get(type(record)):
+                # mcap read past the record's end (a damaged inner length): nothing in it is sure
+                raise _Damage('corrupt', start, f'malformed {type(record).__name__} record: '
+                                                'a field runs past the end of the record')
+            if isinstance(record, MessageIndex) and 6 + 16 * len(record.records) != length:
+                # not needed to read messages, but a damaged one means the bytes around it are suspect
+                raise _Damage('corrupt', start, 'malformed MessageIndex record: inconsistent lengths')
+            if opcode != OPCODE_OF.get(type(record)):
+                # mcap skips records it does not know; only private ones (0x80-0xff) may be skipped
+                if opcode < 0x80:
+                    raise _Damage('corrupt', start, f'invalid record opcode 0x{opcode:02x}')
+            elif first and opcode != Opcode.HEADER:
+                raise _Damage('corrupt', start, 'the first record is not an MCAP Header')
+            first = False
+            if isinstance(record, Chunk):
+                try:
+                    chunk_records = _chunk_records(record)
+                except _Malformed as e:
+                    raise _Damage('corrupt', start, f'malformed Chunk record: {e}') from None
+                for r in chunk_records:
+                    item = _item(r)
+                    if item is not None:
+                        yield item
+            elif isinstance(record, (DataEnd, Footer)):
+                return
+            else:
+                item = _item(record)
+                if item is not None:
+                    yield item
+
+    def _past_private(self, start: int) -> int:
+        """Where the record that mcap read from `start` on begins: past the private records
+        (opcodes 0x80-0xff) that it skips without a word."""
+        mm, size = self.mm, self.size
+        while start + RECORD_HEADER <= size and mm[start] >= 0x80:
+            end = start + RECORD_HEADER + _U64.unpack_from(mm, start + 1)[0]
+            if end > size:
+                break
+            start = end
+        return start
+
+    def _classify(self, start: int, first: bool, error: BaseException) -> Iterator[tuple]:
+        """Raise the _Damage that the record at `start`, which mcap could not read, amounts to;
+        before that, the whole messages of a cut uncompressed chunk."""
+        mm, size = self.mm, self.size
+        if start == size:
+            raise _Damage('no_footer', start, 'the file ends without the MCAP summary and footer')
+        if start + RECORD_HEADER > size:
+            raise _Damage('truncated', start, 'the file ends inside a record header')
+        opcode, length = mm[start], _U64.unpack_from(mm, start + 1)[0]
+        cls = RECORD_TYPES.get(opcode)
+        name = cls.__name__ if cls is not None else 'record'
+        if cls is None and opcode < 0x80:  # 0x80-0xff are private records: skippable
+            raise _Damage('corrupt', start, f'invalid record opcode 0x{opcode:02x}')
         if length > MAX_RECORD_LENGTH:
-            raise _Damage('corrupt', off, f'{name or "record"} with an impossible length '
-                                          f'({length} bytes)')
-        body, end = off + RECORD_HEADER, off + RECORD_HEADER + length
-        if first and opcode != OP_HEADER:
-            raise _Damage('corrupt', off, 'the first record is not an MCAP Header')
-        if end > size:
-            if self._known is not None and self._resync(mm, size, off, self._known) is not None:
+            raise _Damage('corrupt', start, f'{name} with an impossible length ({length} bytes)')
+        if first and opcode != Opcode.HEADER:
+            raise _Damage('corrupt', start, 'the first record is not an MCAP Header')
+        body = start + RECORD_HEADER
+        if body + length > size:
+            if self._known is not None and self._resync(start, self._known) is not None:
                 # intact chunks follow: not a cut but a damaged length, and nothing in this
                 # record can be trusted
-                raise _Damage('corrupt', off, f'{name or "record"} length runs past the end of '
-                                              'the file')
-            if opcode == OP_CHUNK:
-                # Cut inside a chunk: an uncompressed one still holds whole messages.
-                try:
-                    yield from self._partial_chunk(mm, body, size)
-                except _Malformed:
-                    pass  # garbage before the cut: what parsed so far stands
-            raise _Damage('truncated', off, f'the file ends inside a {name or "record"} '
-                                            f'record ({max(0, size - body)} of {length} '
-                                            'bytes present)')
-        try:
-            if opcode == OP_CHUNK:
-                yield from self._chunk(mm, body, end)
-            elif opcode == OP_MESSAGE:
-                yield self._message(mm, body, end)
-            elif opcode == OP_SCHEMA:
-                yield ('schema', _parse_schema(mm, body, end))
-            elif opcode == OP_CHANNEL:
-                yield ('channel', _parse_channel(mm, body, end))
-            elif opcode == OP_METADATA:
-                yield ('metadata',) + _parse_metadata(mm, body, end)
-            elif opcode == OP_MESSAGE_INDEX:
-                _check_message_index(mm, body, end)
-            elif opcode == OP_HEADER:
-                _string(mm, body, end)  # profile
-            elif opcode in (OP_DATA_END, OP_FOOTER):
-                return
-        except _Malformed as e:
-            raise _Damage('corrupt', off, f'malformed {name} record: {e}') from None
-        yield ('end', end)
+                raise _Damage('corrupt', start, f'{name} length runs past the end of the file')
+            if opcode == Opcode.CHUNK:
+                yield from self._partial_chunk(body)  # an uncompressed one still holds whole messages
+            raise _Damage('truncated', start, f'the file ends inside a {name} record '
+                                              f'({max(0, size - body)} of {length} bytes present)')
+        raise _Damage('corrupt', start, f'malformed {name} record: {_reason(error)}')
 
-    def _resync(self, mm, size: int, damaged: int, known: List[int]) -> Optional[int]:
+    def _partial_chunk(self, body: int) -> Iterator[tuple]:
+        """The whole records of an uncompressed chunk that the end of the file cuts."""
+        try:
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(self.mm[body:self.size])))
+        except _PARSE_ERRORS:
+            return  # cut inside the chunk's header
+        if chunk.compression != '':
+            return
+        try:  # mcap reads a record only when all of it is there: a cut one ends the loop
+            for record in StreamReader(io.BytesIO(chunk.data), skip_magic=True,
+                                       record_size_limit=MAX_RECORD_LENGTH).records:
+                item = _item(record)
+                if item is not None:
+                    yield item
+        except _PARSE_ERRORS:
+            pass  # the cut (or garbage before it): what parsed so far stands
+
+    def _resync(self, damaged: int, known: List[int]) -> Optional[int]:
         """The offset of the first intact chunk after the damaged record at `damaged`: a chunk
         index offset when one checks out, else the first 0x06 byte that starts a chunk whose
         lengths agree and whose CRC matches (a chance match of a CRC-32 is ~1 in 4e9)."""
         for offset in known:
-            if offset > damaged and self._intact_chunk_at(mm, offset, size):
+            if offset > damaged and self._intact_chunk_at(offset):
                 return offset
         pos = damaged + 1
         while True:
-            pos = mm.find(b'\x06', pos, size)
+            pos = self.mm.find(b'\x06', pos, self.size)
             if pos < 0:
                 return None
-            if self._intact_chunk_at(mm, pos, size):
+            if self._intact_chunk_at(pos):
                 return pos
             pos += 1
 
-    def _intact_chunk_at(self, mm, off: int, size: int) -> bool:
-        if off + RECORD_HEADER + _CHUNK_HEADER.size + 12 > size or mm[off] != OP_CHUNK:
+    def _intact_chunk_at(self, off: int) -> bool:
+        mm, size = self.mm, self.size
+        if off + RECORD_HEADER + _CHUNK_FIXED > size or mm[off] != Opcode.CHUNK:
             return False
         length = _U64.unpack_from(mm, off + 1)[0]
-        body, end = off + RECORD_HEADER, off + RECORD_HEADER + length
-        if end > size:
-            return False
+        end = off + RECORD_HEADER + length
+        if end > size or length < _CHUNK_FIXED:
+            return False  # cheap tests first: most candidates are a 0x06 byte inside other data
         try:
-            usize, crc, compression, records_len, pos = self._chunk_header(mm, body, end)
-            if pos + records_len != end or compression not in ('', 'lz4', 'zstd') or crc == 0:
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(mm[off + RECORD_HEADER:end])))
+            if (_CHUNK_FIXED + len(chunk.compression) + len(chunk.data) != length
+                    or chunk.compression not in ('', 'lz4', 'zstd') or chunk.uncompressed_crc == 0):
                 return False  # without a CRC a chance match could not be told from a chunk
-            for _ in self._chunk(mm, body, end):
-                pass
-        except _Malformed:
+            _chunk_records(chunk)
+        except (_Malformed,) + _PARSE_ERRORS:
             return False
         return True
 
-    @staticmethod
-    def _message(buf, pos, end):
-        if pos + _MSG_HEADER.size > end:
-            raise _Malformed('message record too short')
-        cid, _seq, log_time, publish_time = _MSG_HEADER.unpack_from(buf, pos)
-        return ('message', cid, log_time, publish_time, pos + _MSG_HEADER.size, end, buf)
-
-    def _chunk_header(self, buf, pos, end):
-        if pos + _CHUNK_HEADER.size > end:
-            raise _Malformed('chunk header too short')
-        start, stop, usize, crc = _CHUNK_HEADER.unpack_from(buf, pos)
-        pos += _CHUNK_HEADER.size
-        compression, pos = _string(buf, pos, end)
-        records_len, pos = _u64(buf, pos, end)
-        return usize, crc, compression, records_len, pos
-
-    def _chunk(self, mm, body, end):
-        usize, crc, compression, records_len, pos = self._chunk_header(mm, body, end)
-        if pos + records_len > end:
-            raise _Malformed('chunk records run past the end of the chunk')
-        raw = mm[pos:pos + records_len]
-        try:
-            data = decompress(compression, raw, usize)
-        except ValueError as e:
-            raise _Malformed(str(e)) from None
-        if len(data) != usize:
-            raise _Malformed(f'chunk decompresses to {len(data)} bytes, header says {usize}')
-        if crc and zlib.crc32(data) != crc:
-            raise _Malformed('chunk fails its CRC check')
-        yield from self._chunk_records(data, 0, len(data), strict=True)
-
-    def _partial_chunk(self, mm, body, size):
-        try:
-            usize, crc, compression, records_len, pos = self._chunk_header(mm, body, size)
-        except _Malformed:
-            return
-        if compression != '':
-            return
-        yield from self._chunk_records(mm, pos, min(size, pos + records_len), strict=False)
-
-    def _chunk_records(self, buf, pos, end, strict: bool):
-        while pos < end:
-            if pos + RECORD_HEADER > end:
-                if strict:
-                    raise _Malformed('a record header runs past the end of the chunk')
-                return
-            opcode = buf[pos]
-            length = _U64.unpack_from(buf, pos + 1)[0]
-            body, rec_end = pos + RECORD_HEADER, pos + RECORD_HEADER + length
-            if rec_end > end:
-                if strict:
-                    raise _Malformed(f'a {OPCODE_NAMES.get(opcode, "record")} inside the chunk '
-                                     'runs past its end')
-                return
-            if opcode == OP_MESSAGE:
-                yield self._message(buf, body, rec_end)
-            elif opcode == OP_SCHEMA:
-                yield ('schema', _parse_schema(buf, body, rec_end))
-            elif opcode == OP_CHANNEL:
-                yield ('channel', _parse_channel(buf, body, rec_end))
-            elif opcode not in OPCODE_NAMES and opcode < 0x80:
-                raise _Malformed(f'invalid record opcode 0x{opcode:02x} inside the chunk')
-            pos = rec_end
-
 
 @dataclass
-class _Summary:
+class BagSummary:
+    """An intact MCAP summary section (mcap.records types), with the Metadata records it indexes."""
     schemas: Dict[int, Schema]
     channels: Dict[int, Channel]
-    statistics: Optional[_Statistics]
+    statistics: Optional[Statistics]
+    chunk_indexes: List[ChunkIndex]     # by chunk offset
     metadata: Dict[str, Dict[str, str]]
 
 
-def read_summary(path: str) -> Optional[_Summary]:
-    """The summary section of a closed .mcap (None if absent, incomplete or failing its CRC)."""
+def read_summary(path: str) -> Optional[BagSummary]:
+    """The summary section of a closed .mcap (None if absent, incomplete or failing its CRC),
+    read by mcap's SeekingReader; the summary CRC, which mcap does not check, is checked here."""
     try:
         with open(path, 'rb') as f:
             size = os.fstat(f.fileno()).st_size
             if size < len(MAGIC) * 2 + FOOTER_SIZE:
                 return None
             with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-                return _read_summary(mm, size)
-    except (OSError, ValueError, _Malformed):
+                if not _summary_intact(mm, size):
+                    return None
+                reader = SeekingReader(mm, record_size_limit=MAX_RECORD_LENGTH)
+                summary = reader.get_summary()
+                if summary is None:
+                    return None
+                metadata = {}
+                try:
+                    for record in reader.iter_metadata():
+                        metadata[record.name] = record.metadata
+                except _PARSE_ERRORS:
+                    pass  # a damaged metadata record (in the data section) costs only itself
+                return BagSummary(dict(summary.schemas), dict(summary.channels), summary.statistics,
+                                  sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset),
+                                  metadata)
+    except (OSError,) + _PARSE_ERRORS:
         return None
+
+
+def _summary_intact(mm, size: int) -> bool:
+    if mm[size - len(MAGIC):size] != MAGIC or mm[:len(MAGIC)] != MAGIC:
+        return False
+    foot = size - len(MAGIC) - FOOTER_SIZE
+    if mm[foot] != Opcode.FOOTER or _U64.unpack_from(mm, foot + 1)[0] != FOOTER_SIZE - RECORD_HEADER:
+        return False
+    footer = Footer.read(ReadDataStream(io.BytesIO(mm[foot + RECORD_HEADER:foot + FOOTER_SIZE])))
+    if footer.summary_start == 0 or not len(MAGIC) <= footer.summary_start <= foot:
+        return False
+    # the CRC covers the summary section and the footer up to the CRC field
+    return not footer.summary_crc or zlib.crc32(mm[footer.summary_start:foot + FOOTER_SIZE - 4]) \
+        == footer.summary_crc
 
 
 def chunk_indexes(path: str) -> list:
     """The summary's chunk indexes (mcap.records.ChunkIndex: offsets, lengths, log times, message
-    index offsets), read by the mcap library; [] if there is no intact summary."""
-    import mcap.reader
-    if read_summary(path) is None:  # the library does not check the summary's CRC: ours does
-        return []
-    try:
-        with open(path, 'rb') as f:
-            summary = mcap.reader.make_reader(f).get_summary()
-    except Exception:  # noqa: BLE001 - any failure means: no usable index
-        return []
-    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset) if summary else []
-
-
-def _read_summary(mm, size) -> Optional[_Summary]:
-    if mm[size - len(MAGIC):size] != MAGIC or mm[:len(MAGIC)] != MAGIC:
-        return None
-    foot = size - len(MAGIC) - FOOTER_SIZE
-    if mm[foot] != OP_FOOTER or _U64.unpack_from(mm, foot + 1)[0] != 20:
-        return None
-    summary_start, summary_offset_start, crc = struct.unpack_from('<QQI', mm, foot + 9)
-    if summary_start == 0:
-        return None
-    if summary_start < len(MAGIC) or summary_start > foot:
-        raise _Malformed('bad summary offset')
-    if crc and zlib.crc32(mm[summary_start:foot + 9 + 16]) != crc:
-        raise _Malformed('summary CRC mismatch')
-    out = _Summary({}, {}, None, {})
-    pos = summary_start
-    metadata_offsets = []
-    while pos < foot:
-        opcode = mm[pos]
-        length = _U64.unpack_from(mm, pos + 1)[0]
-        body, end = pos + RECORD_HEADER, pos + RECORD_HEADER + length
-        if end > foot:
-            raise _Malformed('summary record runs into the footer')
-        if opcode == OP_SCHEMA:
-            s = _parse_schema(mm, body, end)
-            out.schemas[s.id] = s
-        elif opcode == OP_CHANNEL:
-            c = _parse_channel(mm, body, end)
-            out.channels[c.id] = c
-        elif opcode == OP_STATISTICS:
-            out.statistics = _parse_statistics(mm, body, end)
-        elif opcode == OP_METADATA_INDEX:
-            offset, p = _u64(mm, body, end)
-            _length, p = _u64(mm, p, end)
-            name, p = _string(mm, p, end)
-            metadata_offsets.append((name, offset))
-        pos = end
-    for name, offset in metadata_offsets:
-        if offset + RECORD_HEADER <= size and mm[offset] == OP_METADATA:
-            length = _U64.unpack_from(mm, offset + 1)[0]
-            rec_name, meta = _parse_metadata(mm, offset + RECORD_HEADER,
-                                             offset + RECORD_HEADER + length)
-            out.metadata[rec_name] = meta
-    return out
+    index offsets), by offset; [] if there is no intact summary."""
+    summary = read_summary(path)
+    return summary.chunk_indexes if summary is not None else []
 
 
 # --- the reader -------------------------------------------------------------------------------
@@ -688,10 +584,9 @@ class BagReader:
         wanted = set(topics) if topics is not None else None
         for item in self._items():
             if item[0] == 'message':
-                _, topic, type_name, log_time, publish_time, start, end, buf = item
+                _, topic, type_name, log_time, publish_time, data = item
                 if wanted is None or topic in wanted:
-                    yield BagMessage(topic, type_name, bytes(buf[start:end]), log_time,
-                                     publish_time)
+                    yield BagMessage(topic, type_name, data, log_time, publish_time)
 
     def scan(self) -> ScanResult:
         """Read the whole bag once (not raising on damage): topics with counts and sizes,
@@ -721,9 +616,9 @@ class BagReader:
                     if item[1] == 'rosbag2':
                         distro = distro or _distro_from_record(item[2])
                 elif kind == 'message':
-                    _, topic, _type, log_time, _pub, s, e, _buf = item
+                    _, topic, _type, log_time, _pub, data = item
                     topics[topic].message_count += 1
-                    sizes[topic] += e - s
+                    sizes[topic] += len(data)
                     count += 1
                     start = log_time if start is None else min(start, log_time)
                     end = max(end, log_time)
@@ -764,7 +659,6 @@ class BagReader:
                 yield ('file', path)
             schemas: Dict[int, Schema] = {}
             channels: Dict[int, Tuple[str, str]] = {}
-            scan = _FileScan(path)
             damage, offsets = None, ()
             if self.recover:
                 # the summary's channels (a chunk holding a channel's record may be the damaged
@@ -777,13 +671,14 @@ class BagReader:
                         channels[ch.id] = (ch.topic, schema.name if schema else '')
                         if with_boundaries:
                             yield ('channel', ch, schemas)
-                    offsets = [c.chunk_start_offset for c in chunk_indexes(path)]
+                    offsets = [c.chunk_start_offset for c in summary.chunk_indexes]
             with open(path, 'rb') as fh:
                 size = os.fstat(fh.fileno()).st_size
                 mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if size else b''
+                scan = _FileScan(path, mm, size)
                 try:
                     try:
-                        for item in scan.items(mm, size, damage, offsets):
+                        for item in scan.items(damage, offsets):
                             kind = item[0]
                             if kind == 'message':
                                 cid = item[1]

@@ -60,17 +60,8 @@ def _mcap_compression(name: str):
             raise BagError("lz4 compression needs the 'lz4' Python package")
         return mw.CompressionType.LZ4
     if name == 'zstd':
-        if mw.zstandard is None:
-            # mcap-python only knows the 'zstandard' package; the stdlib-style zstd module
-            # (Python 3.14 compression.zstd or its backport) compresses identically.
-            from .compression import zstd_module
-            zstd = zstd_module()
-            if zstd is None:
-                raise BagError("zstd compression needs 'zstandard' or 'backports.zstd'")
-
-            class _ZstdShim:
-                compress = staticmethod(zstd.compress)
-            mw.zstandard = _ZstdShim
+        if mw.zstandard is None:  # a dependency of mcap: reading zstd chunks needs it too
+            raise BagError("zstd compression needs the 'zstandard' Python package")
         return mw.CompressionType.ZSTD
     raise BagError(f"unknown compression '{name}' (one of {', '.join(COMPRESSIONS)})")
 
@@ -299,9 +290,9 @@ def finalize_mcap(path: str, metadata: Optional[dict] = None, keep: Optional[str
                     topic=ch.topic, message_encoding=ch.message_encoding, schema_id=sid,
                     metadata=ch.metadata)
             elif item[0] == 'message':
-                _, topic, _type, log_time, publish_time, start, end, buf = item
+                _, topic, _type, log_time, publish_time, data = item
                 w.add_message(channel_id=channel_ids[topic], log_time=log_time,
-                              data=bytes(buf[start:end]), publish_time=publish_time)
+                              data=data, publish_time=publish_time)
                 count += 1
         if metadata is not None:
             w.add_metadata('rosbag2', {'serialized_metadata': md.serialized_metadata(metadata)})
