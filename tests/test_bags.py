@@ -743,6 +743,69 @@ def test_schema_text_is_rosbag2s_full_definition():
         'RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18'
 
 
+ROSBAG2_METADATA_YAML = """rosbag2_bagfile_information:
+  version: 9
+  storage_identifier: mcap
+  duration:
+    nanoseconds: 7
+  starting_time:
+    nanoseconds_since_epoch: 5
+  message_count: 2
+  topics_with_message_count:
+    - topic_metadata:
+        name: /latched
+        type: std_msgs/msg/String
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: keep_last
+            depth: 10
+            reliability: reliable
+            durability: transient_local
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_ab
+      message_count: 2
+  compression_format: ""
+  compression_mode: ""
+  relative_file_paths:
+    - b_0.mcap
+  files:
+    - path: b_0.mcap
+      starting_time:
+        nanoseconds_since_epoch: 5
+      duration:
+        nanoseconds: 7
+      message_count: 2
+  custom_data:
+    run: "42"
+    empty: ""
+  ros_distro: jazzy"""
+
+
+def test_metadata_yaml_is_laid_out_like_rosbag2s(tmp_path):
+    """metadata.yaml as rosbag2's yaml-cpp writes it (field order, sequences indented inside maps,
+    double quotes where a string needs them, `~` for null), so it diffs cleanly against a native
+    bag's; and it reads back to the same mapping."""
+    md = bag.metadata
+    topic = md.TopicInfo('/latched', 'std_msgs/msg/String', type_description_hash='RIHS01_ab', message_count=2,
+                         offered_qos_profiles=[bag_qos.make_profile(durability='transient_local')])
+    meta = md.build_metadata([topic], [md.FileInfo('b_0.mcap', 5, 7, 2)], custom_data={'run': '42', 'empty': ''},
+                             distro='jazzy')
+    md.write_metadata_file(str(tmp_path), meta)
+    assert (tmp_path / 'metadata.yaml').read_text() == ROSBAG2_METADATA_YAML
+    assert md.read_metadata_file(str(tmp_path)) == meta
+    assert md.serialized_metadata(dict(meta, custom_data=None)).endswith('\ncustom_data: ~\nros_distro: jazzy')
+
+
 # --- CLI errors --------------------------------------------------------------------------------
 
 def test_bag_cli_errors(tmp_path):

@@ -1,84 +1,40 @@
-"""A small YAML emitter that formats like yaml-cpp's default block style (what rosbag2 writes).
+"""YAML text laid out like yaml-cpp's default block style (what rosbag2 writes), with PyYAML.
 
 rosbag2 writes metadata.yaml and the `offered_qos_profiles` channel metadata with yaml-cpp; this
-reproduces its layout (2-space indents, sequences indented inside maps, `~` for null, `""` for an
-empty string, no trailing newline) so files diff cleanly against ones from a native install.
-PyYAML's dumper formats differently (and sorts keys), hence this.
+PyYAML dumper keeps its layout (insertion order, 2-space indents, sequences indented inside maps,
+`~` for null, `""` for an empty string, double quotes where quoting is needed, no trailing newline)
+so that files diff cleanly against ones from a native install.
 """
 
 from __future__ import annotations
 
-import re
-from typing import Any, List
+from typing import Any
 
-_PLAIN_OK = re.compile(r'^[A-Za-z0-9_/.\-+][A-Za-z0-9_/.\-+ ]*$')
-_NEEDS_QUOTES = re.compile(
-    r'^(?:~|null|Null|NULL|true|True|TRUE|false|False|FALSE|yes|Yes|YES|no|No|NO'
-    r'|on|On|ON|off|Off|OFF'
-    r'|[-+]?(?:\d[\d_]*)?(?:\.\d*)?(?:[eE][-+]?\d+)?|0x[0-9a-fA-F]+|0o[0-7]+|\.inf|\.nan)$')
+import yaml
 
 
-def _scalar(value: Any) -> str:
-    if value is None:
-        return '~'
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return repr(value)
-    text = str(value)
-    if text == '':
-        return '""'
-    if _PLAIN_OK.match(text) and not text.endswith(' ') and not _NEEDS_QUOTES.match(text):
-        return text
-    escaped = (text.replace('\\', '\\\\').replace('"', '\\"').replace('\n', '\\n')
-               .replace('\t', '\\t'))
-    return f'"{escaped}"'
+class _YamlCppDumper(yaml.SafeDumper):
+    def increase_indent(self, flow=False, indentless=False):
+        return super().increase_indent(flow, False)  # PyYAML puts a map's sequence at its key's column
+
+    def choose_scalar_style(self):
+        style = super().choose_scalar_style()
+        return '"' if style == "'" else style  # yaml-cpp quotes with double quotes
 
 
-def _is_collection(value: Any) -> bool:
-    return isinstance(value, (dict, list, tuple)) and len(value) > 0
+def _null(dumper, _value):
+    return dumper.represent_scalar('tag:yaml.org,2002:null', '~')
 
 
-def _emit(value: Any, indent: int, lines: List[str], first_prefix: str = '') -> None:
-    """Append the lines of `value` at `indent`; the first line starts with first_prefix ('- ')."""
-    pad = ' ' * indent
-    if isinstance(value, dict) and value:
-        first = True
-        for key, item in value.items():
-            lead = (pad[:-len(first_prefix)] + first_prefix) if (first and first_prefix) else pad
-            first = False
-            if _is_collection(item):
-                lines.append(f'{lead}{_scalar(key)}:')
-                child_indent = indent + 2
-                _emit(item, child_indent, lines)
-            else:
-                lines.append(f'{lead}{_scalar(key)}: {_inline(item)}')
-    elif isinstance(value, (list, tuple)) and value:
-        for item in value:
-            if _is_collection(item):
-                if isinstance(item, dict):
-                    _emit(item, indent + 2, lines, first_prefix='- ')
-                else:
-                    lines.append(f'{pad}-')
-                    _emit(item, indent + 2, lines)
-            else:
-                lines.append(f'{pad}- {_inline(item)}')
-    else:
-        lines.append(pad + _inline(value))
+def _str(dumper, value):
+    return dumper.represent_scalar('tag:yaml.org,2002:str', value, style='"' if value == '' else None)
 
 
-def _inline(value: Any) -> str:
-    if isinstance(value, dict):
-        return '{}'
-    if isinstance(value, (list, tuple)):
-        return '[]'
-    return _scalar(value)
+_YamlCppDumper.add_representer(type(None), _null)
+_YamlCppDumper.add_representer(str, _str)
 
 
 def dump_document(value: Any) -> str:
     """YAML text of a dict / list / scalar, yaml-cpp style, without a trailing newline."""
-    lines: List[str] = []
-    _emit(value, 0, lines)
-    return '\n'.join(lines)
+    return yaml.dump(value, Dumper=_YamlCppDumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True, width=float('inf')).rstrip('\n')
