@@ -3,6 +3,12 @@ mass properties by the divergence theorem, exact signed distance and a narrow-ba
 
 Everything here works on plain arrays: vertices (V, 3) float64 in meters and faces (F, 3) int,
 counter-clockwise seen from outside (outward normals by the right-hand rule).
+
+trimesh (5.2.4) does the mesh checks. What stays here is what trimesh does not do or does not do
+alike: lofting, sliver and short-edge cleanup, the generalized winding number, the exact pruned
+distance query and the SDF grid; and the mass properties, closest points and distances, whose
+results feed the simulation (tool mass, inertia and SDF) and would change in the last bits with
+trimesh's (volumes differ by ~1e-16 relative), trimesh's closest_point being also 2x slower.
 """
 
 from __future__ import annotations
@@ -205,25 +211,15 @@ class MeshCheck:
 
 
 def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshCheck:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    """Closedness, orientation, smallest face, signed volume and pieces of a mesh, by trimesh."""
+    import trimesh  # only checks need it: the simulation's import of the tool library stays light
 
-    n = len(vertices)
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
-    undirected = np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1])
-    _, counts = np.unique(undirected, return_counts=True)
-    watertight = bool(np.all(counts == 2))
-    # Consistent orientation: no directed edge appears twice (then each shared edge is used once
-    # in each direction).
-    directed = edges[:, 0] * n + edges[:, 1]
-    oriented = watertight and len(np.unique(directed)) == len(directed)
-    tri = vertices[faces]
-    areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    volume = mass_properties(vertices, faces, 1.0).volume
-    adjacency = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    _, labels = connected_components(adjacency, directed=False)
-    n_components = len(np.unique(labels[np.unique(faces)]))
-    return MeshCheck(watertight, bool(oriented), float(areas.min()), float(volume), n_components)
+    m = trimesh.Trimesh(vertices, faces, process=False, validate=False)
+    watertight = bool(m.is_watertight)
+    # components among the vertices that faces use (trimesh's body_count counts loose ones too)
+    pieces = trimesh.graph.connected_components(m.edges, nodes=np.unique(faces))
+    return MeshCheck(watertight, watertight and bool(m.is_winding_consistent), float(m.area_faces.min()),
+                     float(m.volume), len(pieces))
 
 
 # ----------------------------------------------------------------------------------------------
