@@ -533,6 +533,44 @@ def test_reindex_skips_damaged_chunks_recovers_every_intact_one_and_says_what_wa
         assert r.message_count == len(kept)
 
 
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_random_damage_gives_an_ordered_subset_and_only_bag_errors(tmp_path, compression):
+    """Whatever the damage (a cut, flipped bytes, a zeroed run, anywhere), every mode of the reader
+    returns messages of the original bag in order, byte for byte, and fails, if at all, with a
+    BagError: a damaged length or field never escapes as the mcap library's own exception."""
+    import random
+    original = _two_topic_bag(tmp_path / 'bag', compression, n=300)
+    mcap_path = tmp_path / 'bag' / 'bag_0.mcap'
+    clean = mcap_path.read_bytes()
+    rng = random.Random(26)
+    chunk = _chunk_indexes(mcap_path)[2]
+    fields = [0, 1, 9, 17, 25, 33, 37, 41 + len(chunk.compression)]  # opcode, length, then the chunk header's
+    for case in range(32 + len(fields)):
+        data = bytearray(clean)
+        pos = rng.randrange(len(data))
+        kind = case % 4
+        if case >= 32:  # each field of a chunk's record header
+            _flip(data, chunk.chunk_start_offset + fields[case - 32], 8)
+        elif kind == 0:
+            data = data[:pos]
+        elif kind == 1:
+            _flip(data, pos, min(64, len(data) - pos))
+        elif kind == 2:
+            data[pos] ^= 1 << rng.randrange(8)
+        else:
+            data[pos:pos + 100] = bytes(len(data[pos:pos + 100]))
+        mcap_path.write_bytes(bytes(data))
+        for kwargs in ({}, {'strict': False}, {'recover': True}):
+            got = []
+            try:
+                for m in BagReader(str(tmp_path / 'bag'), warn=False, **kwargs):
+                    got.append(m)
+            except bag.BagError:
+                assert not kwargs, (case, kwargs)  # only strict reading raises
+            it = iter(original)
+            assert all(any(m == o for o in it) for m in got), (case, kwargs)  # an ordered subset
+
+
 def test_info_verifies_a_bag_and_the_reindexed_one_plays(tmp_path, ros_env):
     original = _two_topic_bag(tmp_path / 'bag', 'none')
     mcap_path = tmp_path / 'bag' / 'bag_0.mcap'
