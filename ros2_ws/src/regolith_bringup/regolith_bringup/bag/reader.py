@@ -104,6 +104,10 @@ class DamagedRange:
     final: bool = False
 
 
+class _Malformed(Exception):
+    pass
+
+
 def _reason(error: BaseException) -> str:
     if isinstance(error, CRCValidationError):
         return 'chunk fails its CRC check'
@@ -126,7 +130,7 @@ def _chunk_records(chunk: Chunk) -> list:
     if size != chunk.uncompressed_size:
         raise _Malformed(f'chunk decompresses to {size} bytes, header says {chunk.uncompressed_size}')
     out = []
-    data = io.BytesIO(stream.read(size) if size else b'')  # one layer of reads, not two: faster
+    data = io.BytesIO(stream.read(size))  # StreamReader straight on the bytes: one layer of reads, faster
     records = StreamReader(data, skip_magic=True, record_size_limit=MAX_RECORD_LENGTH).records
     while True:
         start = data.tell()
@@ -138,10 +142,6 @@ def _chunk_records(chunk: Chunk) -> list:
             raise _Malformed('a record inside the chunk runs past its end') from None
         except _PARSE_ERRORS as e:
             raise _Malformed(f'a record inside the chunk does not parse: {_reason(e)}') from None
-
-
-class _Malformed(Exception):
-    pass
 
 
 def _item(record) -> Optional[tuple]:
@@ -220,6 +220,10 @@ class _FileScan:
                 yield from self._classify(self._past_private(start), first, e)  # raises
             start = self._past_private(start)
             opcode, length = mm[start], _U64.unpack_from(mm, start + 1)[0]
+            if start + RECORD_HEADER + length > self.size:
+                # mcap reads what there is of a record that the end of the file cuts (an mmap's
+                # read stops at its end): a cut, or a damaged length
+                yield from self._classify(start, first, EndOfFile())  # raises
             if mm.tell() != start + RECORD_HEADER + length and opcode == OPCODE_OF.get(type(record)):
                 # mcap read past the record's end (a damaged inner length): nothing in it is sure
                 raise _Damage('corrupt', start, f'malformed {type(record).__name__} record: '
