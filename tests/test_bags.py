@@ -533,6 +533,44 @@ def test_reindex_skips_damaged_chunks_recovers_every_intact_one_and_says_what_wa
         assert r.message_count == len(kept)
 
 
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_random_damage_gives_an_ordered_subset_and_only_bag_errors(tmp_path, compression):
+    """Whatever the damage (a cut, flipped bytes, a zeroed run, anywhere), every mode of the reader
+    returns messages of the original bag in order, byte for byte, and fails, if at all, with a
+    BagError: a damaged length or field never escapes as the mcap library's own exception."""
+    import random
+    original = _two_topic_bag(tmp_path / 'bag', compression, n=300)
+    mcap_path = tmp_path / 'bag' / 'bag_0.mcap'
+    clean = mcap_path.read_bytes()
+    rng = random.Random(26)
+    chunk = _chunk_indexes(mcap_path)[2]
+    fields = [0, 1, 9, 17, 25, 33, 37, 41 + len(chunk.compression)]  # opcode, length, then the chunk header's
+    for case in range(32 + len(fields)):
+        data = bytearray(clean)
+        pos = rng.randrange(len(data))
+        kind = case % 4
+        if case >= 32:  # each field of a chunk's record header
+            _flip(data, chunk.chunk_start_offset + fields[case - 32], 8)
+        elif kind == 0:
+            data = data[:pos]
+        elif kind == 1:
+            _flip(data, pos, min(64, len(data) - pos))
+        elif kind == 2:
+            data[pos] ^= 1 << rng.randrange(8)
+        else:
+            data[pos:pos + 100] = bytes(len(data[pos:pos + 100]))
+        mcap_path.write_bytes(bytes(data))
+        for kwargs in ({}, {'strict': False}, {'recover': True}):
+            got = []
+            try:
+                for m in BagReader(str(tmp_path / 'bag'), warn=False, **kwargs):
+                    got.append(m)
+            except bag.BagError:
+                assert not kwargs, (case, kwargs)  # only strict reading raises
+            it = iter(original)
+            assert all(any(m == o for o in it) for m in got), (case, kwargs)  # an ordered subset
+
+
 def test_info_verifies_a_bag_and_the_reindexed_one_plays(tmp_path, ros_env):
     original = _two_topic_bag(tmp_path / 'bag', 'none')
     mcap_path = tmp_path / 'bag' / 'bag_0.mcap'
@@ -741,6 +779,69 @@ def test_schema_text_is_rosbag2s_full_definition():
                      'builtin_interfaces/Time']
     assert bag.type_hash('std_msgs/msg/String') == \
         'RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18'
+
+
+ROSBAG2_METADATA_YAML = """rosbag2_bagfile_information:
+  version: 9
+  storage_identifier: mcap
+  duration:
+    nanoseconds: 7
+  starting_time:
+    nanoseconds_since_epoch: 5
+  message_count: 2
+  topics_with_message_count:
+    - topic_metadata:
+        name: /latched
+        type: std_msgs/msg/String
+        serialization_format: cdr
+        offered_qos_profiles:
+          - history: keep_last
+            depth: 10
+            reliability: reliable
+            durability: transient_local
+            deadline:
+              sec: 9223372036
+              nsec: 854775807
+            lifespan:
+              sec: 9223372036
+              nsec: 854775807
+            liveliness: automatic
+            liveliness_lease_duration:
+              sec: 9223372036
+              nsec: 854775807
+            avoid_ros_namespace_conventions: false
+        type_description_hash: RIHS01_ab
+      message_count: 2
+  compression_format: ""
+  compression_mode: ""
+  relative_file_paths:
+    - b_0.mcap
+  files:
+    - path: b_0.mcap
+      starting_time:
+        nanoseconds_since_epoch: 5
+      duration:
+        nanoseconds: 7
+      message_count: 2
+  custom_data:
+    run: "42"
+    empty: ""
+  ros_distro: jazzy"""
+
+
+def test_metadata_yaml_is_laid_out_like_rosbag2s(tmp_path):
+    """metadata.yaml as rosbag2's yaml-cpp writes it (field order, sequences indented inside maps,
+    double quotes where a string needs them, `~` for null), so it diffs cleanly against a native
+    bag's; and it reads back to the same mapping."""
+    md = bag.metadata
+    topic = md.TopicInfo('/latched', 'std_msgs/msg/String', type_description_hash='RIHS01_ab', message_count=2,
+                         offered_qos_profiles=[bag_qos.make_profile(durability='transient_local')])
+    meta = md.build_metadata([topic], [md.FileInfo('b_0.mcap', 5, 7, 2)], custom_data={'run': '42', 'empty': ''},
+                             distro='jazzy')
+    md.write_metadata_file(str(tmp_path), meta)
+    assert (tmp_path / 'metadata.yaml').read_text() == ROSBAG2_METADATA_YAML
+    assert md.read_metadata_file(str(tmp_path)) == meta
+    assert md.serialized_metadata(dict(meta, custom_data=None)).endswith('\ncustom_data: ~\nros_distro: jazzy')
 
 
 # --- CLI errors --------------------------------------------------------------------------------
