@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-for package in ("regolith_sim", "regolith_osc_controller", "regolith_policy"):
+for package in ("regolith_contract", "regolith_sim", "regolith_osc_controller", "regolith_policy"):
     sys.path.insert(0, str(ROOT / package))
 
 from machine import cpu_name  # noqa: E402

@@ -32,7 +32,7 @@ if [[ $DEVICE == cuda* ]]; then
   export WARP_CACHE_PATH=${WARP_CACHE_PATH:-$ROOT/.stage/kernels}   # the staged sm_90 kernels
 fi
 # the cmeel prefix's packages (Pinocchio), where STAGE_EXCAVATION staged them
-new_path=$SITE:$SITE/cmeel.prefix/lib/python3.12/site-packages:$ROOT/regolith_sim:$ROOT/regolith_osc_controller
+new_path=$SITE:$SITE/cmeel.prefix/lib/python3.12/site-packages:$ROOT/regolith_sim:$ROOT/regolith_osc_controller:$ROOT/regolith_contract
 new_path=$new_path:$ROOT/regolith_policy:$ROOT/tests
 start=$(date +%s)
 failed=()

@@ -15,6 +15,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>  <!-- the robot's status (nodes/simulator.py) -->
   <exec_depend>rcl_interfaces</exec_depend>  <!-- ParameterDescriptor (nodes/parameters.py) -->
   <exec_depend>shape_msgs</exec_depend>
+  <exec_depend>regolith_contract</exec_depend>
   <exec_depend>regolith_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

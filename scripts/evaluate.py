@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-for package in ("regolith_sim", "regolith_osc_controller", "regolith_policy"):
+for package in ("regolith_contract", "regolith_sim", "regolith_osc_controller", "regolith_policy"):
     sys.path.insert(0, str(ROOT / package))  # runnable without the ROS workspace overlay
 
 from regolith_policy.evaluation import EvaluationError, Settings, evaluate, parse_agent  # noqa: E402

@@ -115,7 +115,7 @@ if [[ -n "${STAGE_OLD:-}" ]]; then
   mkdir -p "$STAGE/old"
   # what its benchmarks import; the whole environment's (bench_env.py) where that commit has it
   old_paths=(regolith_sim benchmarks/bench_granular.py)
-  for path in regolith_osc_controller regolith_policy benchmarks/bench_env.py; do
+  for path in regolith_contract regolith_osc_controller regolith_policy benchmarks/bench_env.py; do
     git cat-file -e "$STAGE_OLD:$path" 2>/dev/null && old_paths+=("$path")
   done
   git archive "$STAGE_OLD" "${old_paths[@]}" | tar -x -C "$STAGE/old"

@@ -15,11 +15,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from regolith_sim import panda
+from regolith_contract import panda
+from regolith_contract.actions import DEFAULT_SCALES, GAIN_MAPPINGS, MODE_LABELS
 
-MODES = ("ik", "osc-part", "adaptive")
+MODES = tuple(MODE_LABELS.values())  # ik, osc-part, adaptive
 DECOUPLINGS = ("full", "partial")
-GAIN_MAPPINGS = ("affine", "clamped")
 
 # The simulator's lunar gravity (regolith_sim.arm.LUNAR_GRAVITY; not imported to keep MuJoCo out).
 LUNAR_GRAVITY = 1.625
@@ -64,7 +64,7 @@ class ControllerConfig:
 
     # --- tool: center point and payload -------------------------------------------------------
     # Tool center point in the flange frame (panda_link8), m; the controlled and published frame.
-    # The tool point, the same for every tool (regolith_sim.panda.TOOL_POINT): what the policy
+    # The tool point, the same for every tool (regolith_contract.panda.TOOL_POINT): what the policy
     # observes and commands then tells nothing of the mounted tool's geometry.
     tcp_offset: tuple[float, ...] = tuple(float(x) for x in panda.TOOL_POINT)
     # Tool mass (kg), center of mass (m, flange frame) and inertia about the center of mass
@@ -74,23 +74,24 @@ class ControllerConfig:
     payload_inertia: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     # --- action map and command ranges ----------------------------------------------------------
-    translation_scale: float = 0.1  # m per unit action
-    rotation_scale: float = 0.1  # rad per unit action
-    kp_min: tuple[float, ...] = _six(10.0)  # N/m (translation), Nm/rad (rotation)
-    kp_max: tuple[float, ...] = _six(250.0)
-    zeta_min: tuple[float, ...] = _six(0.5)
-    zeta_max: tuple[float, ...] = _six(2.5)
+    # (the defaults are the contract's, regolith_contract.actions.ActionScales: the policy maps with them)
+    translation_scale: float = DEFAULT_SCALES.translation_scale  # m per unit action
+    rotation_scale: float = DEFAULT_SCALES.rotation_scale  # rad per unit action
+    kp_min: tuple[float, ...] = DEFAULT_SCALES.kp_min  # N/m (translation), Nm/rad (rotation)
+    kp_max: tuple[float, ...] = DEFAULT_SCALES.kp_max
+    zeta_min: tuple[float, ...] = DEFAULT_SCALES.zeta_min
+    zeta_max: tuple[float, ...] = DEFAULT_SCALES.zeta_max
     # Fixed damping ratio of osc-part (its commands carry stiffness only).
     osc_part_damping_ratio: float = 1.0
-    # How normalized stiffness / damping-ratio actions become gains (regolith_osc_controller.actions):
+    # How normalized stiffness / damping-ratio actions become gains (regolith_contract.actions):
     # "affine" maps [-1, 1] onto [kp_min, kp_max] and [zeta_min, zeta_max]: an untrained policy (a ~ 0)
     # starts in the middle, Kp 130, zeta 1.5. "clamped" is SRB's (Isaac Lab's OSC action):
     # Kp = clip(stiffness_scale a, kp_min, kp_max), zeta = clip(damping_ratio_scale a, zeta_min, zeta_max)
     # with SRB's Franka scales 120 and 1: only Kp 10..120 and zeta 0.5..1.0 are reachable, an
     # untrained policy starts at the floor (Kp 10, zeta 0.5), and a <= 1/12 (Kp) or a <= 0.5 (zeta) clamps.
-    gain_mapping: str = "affine"
-    stiffness_scale: float = 120.0
-    damping_ratio_scale: float = 1.0
+    gain_mapping: str = DEFAULT_SCALES.gain_mapping
+    stiffness_scale: float = DEFAULT_SCALES.stiffness_scale
+    damping_ratio_scale: float = DEFAULT_SCALES.damping_ratio_scale
     # Commands displacing the target further than this are rejected (norms; the default action
     # scale reaches at most sqrt(3) * 0.1).
     max_translation: float = 0.25

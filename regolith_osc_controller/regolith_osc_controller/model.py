@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
-from regolith_sim import panda
+from regolith_contract import panda
 
 from regolith_osc_controller.config import ControllerConfig
 

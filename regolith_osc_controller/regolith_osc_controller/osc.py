@@ -43,6 +43,7 @@ from scipy.linalg import lapack
 
 from regolith_osc_controller.actions import (ACTION_DIM, Mode, UnknownMode, action_to_command,
                                              parse_mode)
+from regolith_contract.rotations import matrix_quaternion, quaternion_matrix  # noqa: F401 (re-exported)
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.model import Dynamics, PandaModel
 
@@ -196,21 +197,6 @@ def osc_torque(J: np.ndarray, M: np.ndarray, M_inv: np.ndarray, error: np.ndarra
         # N^T tau0 = tau0 - J^T Jbar^T tau0 with Jbar^T = Lambda J M^-1.
         tau = tau + posture_torque - J.T @ (Lambda @ (J @ (M_inv @ posture_torque)))
     return tau
-
-
-def matrix_quaternion(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a rotation matrix, w >= 0."""
-    xyzw = pin.Quaternion(R).coeffs().copy()
-    return -xyzw if xyzw[3] < 0 else xyzw
-
-
-def quaternion_matrix(xyzw) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w)."""
-    x, y, z, w = xyzw
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:

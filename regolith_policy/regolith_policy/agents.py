@@ -12,9 +12,9 @@ from typing import Protocol
 
 import numpy as np
 
+from regolith_contract import panda
+from regolith_contract.observation import proprio_observation
 from regolith_policy.scripted import ScriptedConfig, ScriptedScooper
-from regolith_sim import panda
-from regolith_sim.task import proprio_observation
 
 
 @dataclasses.dataclass
@@ -27,7 +27,7 @@ class AgentObservation:
     rotation: np.ndarray  # (3, 3) flange rotation, world
     mouth_direction: np.ndarray  # (3,) the tool's mouth direction, flange frame
     is_first: bool = False
-    depth: dict | None = None  # depth0, depth1 -> (H, W, 1) uint8 (regolith_sim.render.depth_observation)
+    depth: dict | None = None  # depth0, depth1 -> (H, W, 1) uint8 (regolith_contract.observation.depth_observation)
     tool_center_point: np.ndarray | None = None  # (3,) the tool's own cutting edge, flange frame (its description)
     tool_vertices: np.ndarray | None = None  # (V, 3) the tool's mesh, flange frame
     stamp_ns: int = 0  # the joint state's stamp (sim or hardware time)

@@ -57,6 +57,9 @@ import os
 
 import numpy as np
 
+from regolith_contract.observation import OBSERVATION_SIZE, proprio_observation  # noqa: F401 (the contract's)
+from regolith_contract.rewards import METRIC_NAMES, METRIC_VARIANTS, PAPER_METRICS, REWARD_TERMS  # noqa: F401
+from regolith_contract.rotations import rotation_6d  # noqa: F401
 from regolith_sim import panda
 from regolith_sim.granular import TerrainGrid, ToolGeometry
 from regolith_sim.pile import PileConfig, cache_dir, settled_pile
@@ -111,9 +114,6 @@ class TaskConfig:
     stable_speed: float = 0.01  # m/s: excavated_volume_hard
 
 
-REWARD_TERMS = ("reward/approach", "reward/top_down", "reward/lift", "reward/stabilize", "penalty/dust",
-                "penalty/action_rate", "penalty/torque", "penalty/joint_acc")
-OBSERVATION_SIZE = 23  # 7 normalized joint positions, 7 joint torques, 3 + 6 tool pose
 
 
 def episode_seed(base: int, env: int, episode: int) -> int:
@@ -123,26 +123,8 @@ def episode_seed(base: int, env: int, episode: int) -> int:
     return int(np.random.SeedSequence([base, env, episode]).generate_state(1, dtype=np.uint32)[0])
 
 
-def rotation_6d(R: np.ndarray) -> np.ndarray:
-    """The 6D rotation representation: the first two columns of the rotation matrix."""
-    return np.concatenate([R[:, 0], R[:, 1]])
-
-
-def proprio_observation(q: np.ndarray, tau: np.ndarray, tcp: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """The paper's proprioceptive observation (23,): joint positions normalized to [-1, 1] by the
-    limits, measured joint torques, tool centre point position and the 6D rotation of the flange.
-    No privileged information (tool geometry, material). The same function serves the in-process
-    environment and the policy node (from joint_states and ee_pose)."""
-    return np.concatenate([panda.normalize_joint_positions(q), tau, tcp, rotation_6d(R)]).astype(np.float32)
-
-
 # ---------------------------------------------------------------------------------- metrics
-# The paper's three and their variants, by name (the msg, CSV and summary fields); see the docstring.
-PAPER_METRICS = ("excavated_volume", "dust", "jerk_mean_squared")
-METRIC_VARIANTS = ("excavated_volume_hard", "dust_paper")
-# everything ExcavationTask.metrics reports of an episode (= regolith_msgs/ExcavationMetrics' fields)
-METRIC_NAMES = ("particles_lifted", "particles_stabilized", "excavated_volume", "excavated_volume_hard", "dust",
-                "dust_paper", "dust_fraction", "dust_ever", "jerk_mean_squared")
+# The paper's three and their variants by name: regolith_contract.rewards (see the docstring).
 
 
 def speeds(velocities: np.ndarray) -> np.ndarray:
