@@ -41,6 +41,7 @@ RUN apt-get update \
 # gymnasium, rosbags, ...) are pip-installed in the build stage, as package.xml comments say.
 COPY regolith_msgs/package.xml /tmp/rosdep/regolith_msgs/package.xml
 COPY regolith_contract/package.xml /tmp/rosdep/regolith_contract/package.xml
+COPY regolith_ros/package.xml /tmp/rosdep/regolith_ros/package.xml
 COPY regolith_sim/package.xml /tmp/rosdep/regolith_sim/package.xml
 COPY regolith_osc_controller/package.xml /tmp/rosdep/regolith_osc_controller/package.xml
 COPY regolith_policy/package.xml /tmp/rosdep/regolith_policy/package.xml
@@ -82,6 +83,7 @@ RUN python3 -m venv --system-site-packages "$VIRTUAL_ENV" \
 # The packages of ros2_ws/src (there, symlinks to the repository's package folders).
 COPY regolith_msgs /opt/regolith/ws/src/regolith_msgs
 COPY regolith_contract /opt/regolith/ws/src/regolith_contract
+COPY regolith_ros /opt/regolith/ws/src/regolith_ros
 COPY regolith_sim /opt/regolith/ws/src/regolith_sim
 COPY regolith_osc_controller /opt/regolith/ws/src/regolith_osc_controller
 COPY regolith_policy /opt/regolith/ws/src/regolith_policy

@@ -13,8 +13,8 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>regolith_contract</exec_depend>
+  <exec_depend>regolith_ros</exec_depend>
   <exec_depend>regolith_msgs</exec_depend>
-  <exec_depend>regolith_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

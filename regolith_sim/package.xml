@@ -16,6 +16,7 @@
   <exec_depend>rcl_interfaces</exec_depend>  <!-- ParameterDescriptor (nodes/parameters.py) -->
   <exec_depend>shape_msgs</exec_depend>
   <exec_depend>regolith_contract</exec_depend>
+  <exec_depend>regolith_ros</exec_depend>
   <exec_depend>regolith_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -31,53 +31,35 @@ torque. On shutdown it publishes a zero torque (g(q) when add_gravity).
 from __future__ import annotations
 
 import collections
-import signal
 import sys
-import threading
 import time
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-from rclpy.qos import DurabilityPolicy
-
+from regolith_contract.rotations import matrix_quaternion
 from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ConfigError, ControllerConfig
-from regolith_osc_controller.osc import (CommandError, Controller, StateError, Status,
-                                         matrix_quaternion)
 from regolith_osc_controller.nodes.parameters import CONTROLLER
-from regolith_sim.nodes.parameters import declare, init
+from regolith_osc_controller.osc import CommandError, Controller, StateError, Status
+from regolith_ros.parameters import declare, declare_config
+from regolith_ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
+from regolith_ros.run import run_node
+from regolith_ros.stamps import stamp_to_ns
 
-STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LOG_THROTTLE_S = 1.0
 MAX_QUEUED_STATES = 50  # lockstep: more states than this behind a waiting one and it is answered anyway
-
-
-def stamp_to_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 class ControllerNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("controller", **node_kwargs)
-        values = {}
-        for name, default in ControllerConfig().to_mapping().items():
-            # dynamic_typing: an integer where a float is expected (YAML "10") is coerced by the
-            # config instead of failing in rclpy; the config checks types and ranges.
-            descriptor = ParameterDescriptor(read_only=True, dynamic_typing=True)
-            values[name] = self.declare_parameter(name, default, descriptor).value
-        self.config = ControllerConfig.from_mapping(values)
+        # read-only, checked and built by the config itself (types, ranges, and together)
+        self.config = declare_config(self, ControllerConfig)
         self.controller = Controller(self.config)
         self.joint_names = list(self.config.joint_names)
         self.follow_tool_geometry = bool(declare(self, "follow_tool_geometry", True, CONTROLLER))
@@ -390,44 +372,26 @@ class ControllerNode(Node):
                 f"{self.duplicate_commands} duplicate commands ignored, {self.stale_commands} stale dropped)")
 
 
-def main(args=None) -> int:
-    # Own signal handling: the stop torque must still go out after SIGINT / SIGTERM, which rclpy's
-    # default handlers would prevent by shutting the context down first.
-    try:
-        init(args, signal_handler_options=SignalHandlerOptions.NO)
-    except ValueError as err:  # a missing --params-file, bad ROS arguments
-        print(f"[controller] invalid parameters: {err}", file=sys.stderr, flush=True)
-        return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        node = ControllerNode()
-    except ValueError as err:  # a ConfigError, or a parameter of the wrong type
-        print(f"[controller] invalid parameters: {err}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+def _ready(node: ControllerNode) -> None:
     cfg = node.config
     node.get_logger().info(
         f"controller ready: mode {cfg.mode}, {cfg.decoupling} decoupling, add_gravity={cfg.add_gravity}, "
         f"{cfg.control_rate_hz:.0f} Hz, command_timeout {cfg.command_timeout} s, joints {cfg.joint_names}")
-    try:
-        while rclpy.ok() and not stop.is_set():
+
+
+def _stop(node: ControllerNode, executor) -> None:
+    # the stop torque must still go out after SIGINT / SIGTERM (hence run_node's own signal handling)
+    if rclpy.ok():
+        node.publish_stop()
+        # Let the reliable stop message get acknowledged before the writer goes away.
+        deadline = time.monotonic() + 0.3
+        while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-    finally:
-        if rclpy.ok():
-            node.publish_stop()
-            # Let the reliable stop message get acknowledged before the writer goes away.
-            deadline = time.monotonic() + 0.3
-            while time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
-            node.get_logger().info(f"controller stopped (zero torque sent): {node.summary()}")
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        node.get_logger().info(f"controller stopped (zero torque sent): {node.summary()}")
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args, name="controller", on_ready=_ready, on_stop=_stop)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The controller node's parameter rules (regolith_sim.nodes.parameters): every ControllerConfig
+"""The controller node's parameter rules (regolith_ros.parameters): every ControllerConfig
 field, checked by the config itself (types, lengths, ranges, and together: kp_min <= kp_max, ...),
 plus the node's own lockstep parameters. ACTION_MAP names the fields that map actions to commands,
 which the policy node declares too."""
@@ -6,10 +6,10 @@ which the policy node declares too."""
 from __future__ import annotations
 
 from regolith_osc_controller.config import ConfigError, ControllerConfig
-from regolith_sim.nodes.parameters import Disallowed, Flag, NodeRules, ParameterError, positive
+from regolith_contract.actions import ACTION_SCALE_FIELDS
+from regolith_ros.parameters import Disallowed, Flag, NodeRules, ParameterError, positive
 
-ACTION_MAP = ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max", "gain_mapping",
-              "stiffness_scale", "damping_ratio_scale")
+ACTION_MAP = ACTION_SCALE_FIELDS  # the contract's action scales: the policy declares them too
 FIELDS = tuple(ControllerConfig().to_mapping())
 
 

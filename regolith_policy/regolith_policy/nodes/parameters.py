@@ -1,4 +1,4 @@
-"""The policy and trainer nodes' parameter rules (regolith_sim.nodes.parameters)."""
+"""The policy and trainer nodes' parameter rules (regolith_ros.parameters)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,23 @@ import os
 import sys
 
 from regolith_osc_controller.nodes.parameters import ACTION_MAP, check_config, config_field
-from regolith_sim.nodes.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text,
-                                           anything, finite, frame, identifiers, integer, joint_names, message,
-                                           name, non_negative, positive, terrain, tool)
+from regolith_ros.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text, anything,
+                                     finite, frame, identifiers, integer, joint_names, message, name, non_negative,
+                                     positive)
+
+
+def _simulator_format(rule: str):
+    """The simulator's rule `rule` (regolith_sim.nodes.parameters: a tool's or a terrain's format),
+    imported when a value is checked: the policy node, which imports this module, loads no simulator."""
+    def check(value):
+        from regolith_sim.nodes import parameters
+        return getattr(parameters, rule).fn(value)
+    return check
+
+
+tool = Check(_simulator_format("tool"), "'' (a tool drawn per episode), 'specialist', 'seed:<n>' or a held-out "
+                                        "tool's name")
+terrain = Check(_simulator_format("terrain"), "'' (drawn from terrain_pool), 'flat' or 'seed:<n>' with n >= 0")
 
 AGENTS = ("scripted", "random", "dreamer")  # regolith_policy.agents.AGENT_KINDS (not imported: torch)
 MODES = Choice("ik", "osc-part", "adaptive")

@@ -21,7 +21,7 @@ refused at start-up (exit code 2).
 
 A visual agent (a checkpoint with depth0 / depth1 inputs) also needs the depth cameras' images:
 camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1, metres) of the cameras named in `cameras`
-(depth0 = the first), encoded for the agent by regolith_sim.render.depth_observation over
+(depth0 = the first), encoded for the agent by regolith_contract.observation.depth_observation over
 depth_range. With exact_ticks it waits for the images stamped with the tick's joint state (the depth
 camera node renders every tick at rate 50, config/visual.yaml); without, it takes each camera's
 newest image not newer than the state (and waits for the first ones).
@@ -30,48 +30,27 @@ newest image not newer than the state (and waits for the first ones).
 from __future__ import annotations
 
 import collections
-import signal
 import sys
-import threading
 import time
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
+from regolith_contract import panda
+from regolith_contract.actions import ACTION_DIM, action_to_command, parse_mode
+from regolith_contract.observation import DEFAULT_CAMERAS, DEPTH_RANGE, depth_observation
+from regolith_contract.rotations import matrix_quaternion, quaternion_matrix, rotvec_to_quaternion
 from regolith_msgs.msg import OscCommand, ToolGeometry
-from regolith_osc_controller.actions import ACTION_DIM, action_to_command, parse_mode
 from regolith_osc_controller.config import ControllerConfig
-from regolith_osc_controller.osc import matrix_quaternion, quaternion_matrix
 from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action, make_agent
-from regolith_sim import panda
 from regolith_policy.nodes.parameters import POLICY
-from regolith_sim.nodes.parameters import declare, init
-from regolith_sim.render.camera import default_cameras
-from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
-
-STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-def stamp_to_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def rotvec_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
-    angle = float(np.linalg.norm(r))
-    if angle < 1e-12:
-        return 0.0, 0.0, 0.0, 1.0
-    axis = r / angle
-    s = np.sin(angle / 2)
-    return float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), float(np.cos(angle / 2))
+from regolith_ros.parameters import declare
+from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
+from regolith_ros.run import run_node
+from regolith_ros.stamps import stamp_to_ns
 
 
 class PolicyNode(Node):
@@ -112,7 +91,7 @@ class PolicyNode(Node):
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         # depth inputs the agent asks for (depth0, depth1, ...), from the cameras in that order
         self.depth_keys = [k for k in getattr(self.agent, "keys", ()) if k.startswith("depth")]
-        cameras = list(p("cameras", [c.name for c in default_cameras()]))
+        cameras = list(p("cameras", list(DEFAULT_CAMERAS)))
         self.depth_range = tuple(float(v) for v in p("depth_range", list(DEPTH_RANGE)))
         depth_observation(np.zeros((1, 1)), self.depth_range)  # a bad range fails here, at start-up
         if len(cameras) < len(self.depth_keys):
@@ -344,38 +323,15 @@ class PolicyNode(Node):
             print(f"[policy] {text}", flush=True)
 
 
-def main(args=None) -> int:
-    # Own signal handling, as the controller's: rclpy's default handler shuts the context down while
-    # the executor may be taking a message, which can raise out of spin (seen: "Unable to convert
-    # call argument") and end the node with an error instead of its report.
-    try:
-        init(args, signal_handler_options=SignalHandlerOptions.NO)
-    except ValueError as err:  # a missing --params-file, bad ROS arguments
-        print(f"[policy] cannot start: {err}", file=sys.stderr, flush=True)
-        return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        node = PolicyNode()
-    except (CheckpointError, ValueError) as err:
-        print(f"[policy] cannot start: {err}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
+def _ready(node: PolicyNode) -> None:
     int8 = getattr(getattr(node.agent, "policy", None), "int8_weights", 0)
     node.get_logger().info(f"policy ready: agent {node.kind}, mode {node.mode.label} ({node.action_dim}-D)"
                            + (f", {int8 / 1e6:.1f}M int8 weights (cpu_low_precision)" if int8 else ""))
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    finally:
-        node._report(final=True)
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+
+def main(args=None) -> int:
+    return run_node(PolicyNode, args, name="policy", errors=(CheckpointError, ValueError), failure="cannot start",
+                    on_ready=_ready, on_stop=lambda node, _: node._report(final=True))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,127 @@
+"""regolith_ros: the QoS profiles equal docs/interfaces.md's, stamps convert as rclpy does, a typed
+config declares one read-only parameter per field, and run_node's exit codes and shutdown."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+import rclpy.time
+from rclpy.context import Context
+from rclpy.node import Node
+
+from regolith_ros import parameters as P
+from regolith_ros.qos import TOPIC_QOS, describe
+from regolith_ros.stamps import ns_to_stamp, stamp_to_ns
+
+DOCS = Path(__file__).resolve().parents[1] / "docs/interfaces.md"
+
+
+def test_qos_profiles_are_the_documented_ones():
+    documented = {}
+    for line in DOCS.read_text().splitlines():
+        cells = [c.strip() for c in line.split(" | ")]
+        if line.startswith("| `/") and len(cells) >= 6 and cells[4].startswith("reliable"):
+            documented[cells[0].strip("| `")] = re.match(r"reliable, (keep last \d+|transient local)", cells[4])[0]
+    assert documented == {topic: describe(profile) for topic, profile in TOPIC_QOS.items()}
+
+
+@pytest.mark.parametrize("t_ns", [0, 1, 999_999_999, 1_000_000_000, 3_000_000_007, 2**62])
+def test_stamps_convert_as_rclpy_does(t_ns):
+    expected = rclpy.time.Time(nanoseconds=t_ns).to_msg()
+    stamp = ns_to_stamp(t_ns)
+    assert (stamp.sec, stamp.nanosec) == (expected.sec, expected.nanosec)
+    assert stamp_to_ns(stamp) == t_ns
+
+
+def test_negative_stamps_are_refused():
+    with pytest.raises(ValueError):
+        ns_to_stamp(-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Config:
+    rate_hz: float = 50.0
+    names: tuple[str, ...] = ("a", "b")
+    flag: bool = True
+
+
+_RULES = P.NodeRules("toy", {"rate_hz": P.positive, "names": P.Items(P.name, min_length=1), "flag": P.Flag()})
+
+
+@pytest.fixture
+def node_factory():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    nodes = []
+
+    def make(**overrides):
+        from rclpy.parameter import Parameter
+        node = Node("toy", context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+        nodes.append(node)
+        return node
+    yield make
+    for node in nodes:
+        node.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+def test_declare_config_declares_every_field_read_only_and_builds_the_config(node_factory):
+    node = node_factory(rate_hz=10)  # an integer for a float
+    config = P.declare_config(node, _Config, _RULES)
+    assert config == _Config(rate_hz=10.0) and isinstance(config.rate_hz, float)
+    assert sorted(node._parameters) == sorted(["flag", "names", "rate_hz", "use_sim_time",
+                                               "start_type_description_service"])
+    assert all(node.describe_parameter(n).read_only for n in ("flag", "names", "rate_hz"))
+    with pytest.raises(P.ParameterError, match="'rate_hz' = -1.0"):
+        P.declare_config(node_factory(rate_hz=-1.0), _Config, _RULES)
+    with pytest.raises(ValueError, match="no rule"):
+        P.declare_config(node_factory(), _Config, P.NodeRules("toy", {"rate_hz": P.positive}))
+
+
+RUNNER = textwrap.dedent("""
+    import sys, time
+    from rclpy.node import Node
+    from regolith_ros.run import run_node
+
+    class Toy(Node):
+        def __init__(self):
+            super().__init__("toy")
+            if self.declare_parameter("fail", False).value:
+                raise ValueError("fail is true")
+
+    def stop(node, executor):
+        print("on_stop", flush=True)
+
+    sys.exit(run_node(Toy, name="toy", on_ready=lambda node: print("ready", flush=True), on_stop=stop))
+""")
+
+
+def _run(*ros_args):
+    return subprocess.Popen([sys.executable, "-c", RUNNER, "--ros-args", *ros_args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def test_run_node_refuses_bad_arguments_and_parameters_with_exit_2_and_one_line():
+    for args, expected in ((("-p", "fail:=true"), "[toy] invalid parameters: fail is true"),
+                           (("--params-file", "/nowhere.yaml"), "[toy] invalid parameters: --params-file")):
+        out, _ = _run(*args).communicate(timeout=60)
+        assert out.strip().startswith(expected) and len(out.strip().splitlines()) == 1, out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_run_node_stops_cleanly_on_a_signal(sig):
+    proc = _run()
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(0.2)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and out.strip() == "on_stop", out
