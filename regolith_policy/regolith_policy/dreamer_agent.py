@@ -1,8 +1,8 @@
-"""A trained DreamerV3 policy behind the agent interface (regolith_policy.agents), for the policy node.
+"""A trained DreamerV3 policy behind the agent interface (regolith_policy.interface), for the policy node.
 
 Loads an inference-only export (or a full checkpoint) with regolith_policy.dreamer.load_policy, holds
 the RSSM carry between steps and resets it when an episode starts. The observation is the paper's
-proprioceptive vector (23 floats, regolith_sim.task.proprio_observation); a visual checkpoint also
+proprioceptive vector (23 floats, regolith_contract.observation.proprio_observation); a visual checkpoint also
 needs the two depth maps, which the node passes when it subscribes to the cameras.
 """
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action
+from regolith_policy.interface import AgentObservation, CheckpointError, NonFiniteAction, finite_action
 
 
 def load_checkpoint(path: Path, device: str | None = None, low_precision: bool = False):
