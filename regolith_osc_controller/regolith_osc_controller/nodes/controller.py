@@ -44,6 +44,7 @@ from sensor_msgs.msg import JointState
 from regolith_contract.rotations import matrix_quaternion
 from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ConfigError, ControllerConfig
+from regolith_osc_controller.lockstep import LockstepGate, Verdict
 from regolith_osc_controller.nodes.parameters import CONTROLLER
 from regolith_osc_controller.osc import CommandError, Controller, StateError, Status
 from regolith_ros.parameters import declare, declare_config
@@ -65,21 +66,10 @@ class ControllerNode(Node):
         self.follow_tool_geometry = bool(declare(self, "follow_tool_geometry", True, CONTROLLER))
         self.command_lockstep = bool(declare(self, "command_lockstep", False, CONTROLLER))
         command_rate = declare(self, "command_rate_hz", 50.0, CONTROLLER)
-        self.command_period_ns = int(round(1e9 / command_rate))
-        self.command_wait_timeout = declare(self, "command_wait_timeout", 2.0, CONTROLLER)
-        self.command_resend_period = declare(self, "command_resend_period", 1.0, CONTROLLER)
-        self._pending = None  # [state, q, qd, wall deadline, next resend]: a state waiting for its command
-        self._queued: collections.deque[JointState] = collections.deque()  # states behind it
-        self._command_stamps: collections.deque[int] = collections.deque(maxlen=64)
-        # lockstep: commands that arrived before the state they answer (topics are not ordered with
-        # each other, e.g. when a bag is replayed), applied when that state comes
-        self._early_commands: dict[int, OscCommand] = {}
-        self.missed_commands = 0
-        self.resent_poses = 0
-        self.duplicate_commands = 0
-        self.stale_commands = 0
+        self.gate = LockstepGate(self.command_lockstep, int(round(1e9 / command_rate)),
+                                 declare(self, "command_wait_timeout", 2.0, CONTROLLER),
+                                 declare(self, "command_resend_period", 1.0, CONTROLLER), MAX_QUEUED_STATES)
         self.tool_name = ""
-        self._tool_stamp_ns: int | None = None  # when the mounted tool's episode started
 
         self.effort_pub = self.create_publisher(JointEffortCommand, "joint_effort_command", STATE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "ee_pose", STATE_QOS)
@@ -89,11 +79,8 @@ class ControllerNode(Node):
             self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         if self.command_lockstep:
             # on the steady clock: with use_sim_time a waiting state stops sim time, so a timer on the
-            # node's clock would never fire while it waits. A tenth of the shorter of the two periods
-            # it serves (1 s and 10 s by default): each tick costs the executor a wait cycle, and at
-            # 100 Hz those took about a fifth of the node's CPU in the graph (988 -> 759 ms per 5 s).
-            period = float(np.clip(min(self.command_wait_timeout, self.command_resend_period) / 10, 0.005, 0.1))
-            self.create_timer(period, self._flush_pending_on_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            # node's clock would never fire while it waits
+            self.create_timer(self.gate.timer_period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
         # TCP poses of recent joint states by stamp: a command's displacement applies to the pose
         # at its header.stamp (the observation it answers) when known, else to the latest pose.
@@ -133,68 +120,53 @@ class ControllerNode(Node):
 
     def _on_joint_state(self, msg: JointState) -> None:
         self.states += 1
-        if self._pending is not None:
-            # lockstep: a state waits for its command; later states wait behind it, in order (topics
-            # are not ordered with each other, e.g. when a bag is replayed with its recorded timing)
-            self._queued.append(msg)
-            if len(self._queued) > MAX_QUEUED_STATES:
+        if self.gate.pending is not None:  # lockstep: later states wait behind a held one, in order
+            if self.gate.queue(msg):
                 self._release_pending()
             return
         self._handle_state(msg)
 
     def _release_pending(self) -> None:
         """Answer the waiting state, then the states queued behind it (which may wait again)."""
-        if self._pending is not None:
-            self._answer(*self._pending[:3])
-        while self._queued and self._pending is None:
-            self._handle_state(self._queued.popleft())
+        pending = self.gate.release()
+        if pending is not None:
+            self._answer(pending.state, pending.q, pending.qd)
+        while (state := self.gate.next_queued()) is not None:
+            self._handle_state(state)
 
     def _handle_state(self, msg: JointState) -> None:
         stamp = msg.header.stamp
         t_ns = stamp_to_ns(stamp)
         if self._last_state_ns is not None and t_ns < self._last_state_ns:
-            # time went back (a restarted simulator, a replay): the stamps seen so far are another run's
-            self._command_stamps.clear()
-            self._early_commands.clear()
-            if self._tool_stamp_ns is not None and t_ns < self._tool_stamp_ns:
-                self._tool_stamp_ns = None
-        if self.command_lockstep and t_ns % self.command_period_ns == 0 and t_ns not in self._command_stamps:
+            self.gate.time_went_back(t_ns)
+        if self.gate.waits_for_command(t_ns):
             try:
                 q, qd = self._parse_state(msg)
                 p, R = self.controller.model.tcp_pose(q)
-                self._record_pose(stamp, t_ns, p, R)
-                now = time.monotonic()
-                self._pending = [msg, q, qd, now + self.command_wait_timeout, now + self.command_resend_period]
-                early = self._early_commands.pop(t_ns, None)
+                self._record_pose(stamp, t_ns, p, R)  # the policy needs it to act
+                early = self.gate.hold(msg, t_ns, q, qd, time.monotonic())
                 if early is not None:
-                    self._on_command(early)  # applies it and answers the pending state
+                    self._on_command(early)  # applies it and answers the held state
                 return
             except StateError:
                 pass  # answered at once below, with a safe torque
         self._answer(msg)
 
-    def _flush_pending_on_timeout(self) -> None:
-        if self._pending is None:
-            return
-        now = time.monotonic()
-        if now > self._pending[4] and now <= self._pending[3]:
-            state = self._pending[0]
-            t_ns = stamp_to_ns(state.header.stamp)
-            p, R = self._poses.get(t_ns, self.controller.model.tcp_pose(self._pending[1]))
-            self._record_pose(state.header.stamp, t_ns, p, R)
-            self._pending[4] = now + self.command_resend_period
-            self.resent_poses += 1
-            self.get_logger().info(f"no command yet for t={t_ns * 1e-9:.3f} s: ee_pose sent again "
-                                   f"(resent so far: {self.resent_poses})", throttle_duration_sec=LOG_THROTTLE_S)
-        if now > self._pending[3]:
-            self.missed_commands += 1
-            self.get_logger().warn(f"no command for t={stamp_to_ns(self._pending[0].header.stamp) * 1e-9:.3f} s "
-                                   f"within {self.command_wait_timeout} s (missed: {self.missed_commands}); "
-                                   f"answering with the current target", throttle_duration_sec=LOG_THROTTLE_S)
+    def _on_timer(self) -> None:
+        resend, timed_out = self.gate.tick(time.monotonic())
+        pending = self.gate.pending
+        if resend:
+            p, R = self._poses.get(pending.t_ns, self.controller.model.tcp_pose(pending.q))
+            self._record_pose(pending.state.header.stamp, pending.t_ns, p, R)
+            self.get_logger().info(f"no command yet for t={pending.t_ns * 1e-9:.3f} s: ee_pose sent again "
+                                   f"(resent so far: {self.gate.resent})", throttle_duration_sec=LOG_THROTTLE_S)
+        if timed_out:
+            self.get_logger().warn(f"no command for t={pending.t_ns * 1e-9:.3f} s within {self.gate.wait_timeout} s "
+                                   f"(missed: {self.gate.missed}); answering with the current target",
+                                   throttle_duration_sec=LOG_THROTTLE_S)
             self._release_pending()
 
     def _answer(self, msg: JointState, q=None, qd=None) -> None:
-        self._pending = None
         stamp = msg.header.stamp
         tau = None
         try:
@@ -275,50 +247,35 @@ class ControllerNode(Node):
         self.config = config
         self.controller = Controller(config)
         self.tool_name = msg.name
-        self._tool_stamp_ns = stamp_to_ns(msg.header.stamp)
+        self.gate.tool_mounted(stamp_to_ns(msg.header.stamp))
         self._poses.clear()
         self._pose_stamps.clear()
         self.get_logger().info(f"tool {msg.name!r} mounted: TCP {np.round(tcp, 4).tolist()} m, payload "
                                f"{msg.mass:.3f} kg")
-        if self._pending is not None and self._is_stale(self._pending[0]):
+        if self.gate.pending is not None and self.gate.is_stale(self.gate.pending.t_ns):
             # the previous episode's state, still waiting for its command: answer it from the old
             # controller (nothing must wait on it) and go on with the states queued behind it
-            stale, self._pending = self._pending[0], None
+            stale = self.gate.release().state
             self._publish_effort(stale.header.stamp, previous.stop_torque(), Status.HOLD_TIMEOUT)
-            while self._queued and self._pending is None:
-                state = self._queued.popleft()
-                if self._is_stale(state):
+            while (state := self.gate.next_queued()) is not None:
+                if self.gate.is_stale(stamp_to_ns(state.header.stamp)):
                     self._publish_effort(state.header.stamp, previous.stop_torque(), Status.HOLD_TIMEOUT)
                 else:
                     self._handle_state(state)
 
-    def _is_stale(self, msg) -> bool:
-        """Lockstep: stamped before the mounted tool's episode began."""
-        return (self.command_lockstep and self._tool_stamp_ns is not None
-                and stamp_to_ns(msg.header.stamp) < self._tool_stamp_ns)
-
     def _on_command(self, msg: OscCommand) -> None:
         t_ns = stamp_to_ns(msg.header.stamp)
-        if self._is_stale(msg):
-            self.stale_commands += 1
+        verdict = self.gate.classify(t_ns, msg, self._last_state_ns)
+        if verdict is Verdict.STALE:
             self.get_logger().info(f"command for t={t_ns * 1e-9:.3f} s dropped: it answers the episode before the "
-                                   f"tool mounted at t={self._tool_stamp_ns * 1e-9:.3f} s "
-                                   f"(stale so far: {self.stale_commands})", throttle_duration_sec=LOG_THROTTLE_S)
+                                   f"tool mounted at t={self.gate.tool_stamp_ns * 1e-9:.3f} s "
+                                   f"(stale so far: {self.gate.stale})", throttle_duration_sec=LOG_THROTTLE_S)
             return
-        if self.command_lockstep and t_ns in self._command_stamps:
-            self.duplicate_commands += 1  # a policy's answer to a resent ee_pose: applied already
+        if verdict is not Verdict.APPLY:  # a duplicate (applied already) or early (kept for its state)
             return
-        if self.command_lockstep and self._last_state_ns is not None and t_ns > self._last_state_ns and \
-                (self._pending is None or stamp_to_ns(self._pending[0].header.stamp) != t_ns):
-            self._early_commands[t_ns] = msg  # its state has not arrived yet
-            for old in sorted(self._early_commands)[:-8]:
-                del self._early_commands[old]
-            return
-        pending = self._pending
-        if pending is not None and self.controller.time is None and \
-                stamp_to_ns(pending[0].header.stamp) == t_ns:
-            # lockstep, first state of an episode: the command is relative to that (pending) state
-            self.controller.compute(pending[1], pending[2], t_ns * 1e-9)
+        if self.gate.is_pending(t_ns) and self.controller.time is None:
+            # lockstep, first state of an episode: the command is relative to that (held) state
+            self.controller.compute(self.gate.pending.q, self.gate.pending.qd, t_ns * 1e-9)
         try:
             self._apply_command(msg)
             self.accepted_commands += 1
@@ -334,8 +291,7 @@ class ControllerNode(Node):
             self.get_logger().error(f"command handling failed: {type(err).__name__}: {err}",
                                     throttle_duration_sec=LOG_THROTTLE_S)
         # lockstep: the state this command answers may be waiting for it (valid or not: answer it)
-        self._command_stamps.append(t_ns)
-        if self._pending is not None and stamp_to_ns(self._pending[0].header.stamp) == t_ns:
+        if self.gate.applied(t_ns):
             self._release_pending()
 
     def _apply_command(self, msg: OscCommand) -> None:
@@ -368,8 +324,8 @@ class ControllerNode(Node):
                 f"commands accepted, {self.rejected_commands} rejected {dict(self.controller.rejections)}, "
                 f"{self.resets} resets, {self.controller.numerical_faults} numerical faults, "
                 f"{self.controller.velocity_guard_steps} steps joint-velocity guarded, "
-                f"{self.missed_commands} commands missed in lockstep ({self.resent_poses} ee_poses resent, "
-                f"{self.duplicate_commands} duplicate commands ignored, {self.stale_commands} stale dropped)")
+                f"{self.gate.missed} commands missed in lockstep ({self.gate.resent} ee_poses resent, "
+                f"{self.gate.duplicates} duplicate commands ignored, {self.gate.stale} stale dropped)")
 
 
 def _ready(node: ControllerNode) -> None:

@@ -9,8 +9,9 @@ With `exact_ticks` (the default, for the lockstep simulator) it acts on every jo
 is a multiple of 1/control_rate_hz (50 Hz), once the ee_pose of the same stamp has arrived, so a
 lockstep run is deterministic (an ee_pose repeated for a stamp it has answered, the controller asking
 again because the command did not arrive, gets the same command again, never a new action); without
-it (real hardware, arbitrary stamps) it acts on the first joint state at or after each control tick.
-Parameters: agent (scripted | dreamer), checkpoint, mode (ik | osc-part | adaptive), the scripted
+it (real hardware, arbitrary stamps) it acts on the first joint state at or after each control tick
+(the matching: regolith_policy.matching.StampMatcher).
+Parameters: agent (scripted | random | dreamer), checkpoint, mode (ik | osc-part | adaptive), the scripted
 agent's pile_center / pile_top, the DreamerV3 agent's seed and cpu_low_precision (on a CPU, int8
 weights for the large layers, about twice as fast; false: float32), and the controller's action
 scales and gain ranges (they map actions to commands).
@@ -46,6 +47,7 @@ from regolith_contract.rotations import matrix_quaternion, quaternion_matrix, ro
 from regolith_msgs.msg import OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action, make_agent
+from regolith_policy.matching import StampMatcher
 from regolith_policy.nodes.parameters import POLICY
 from regolith_ros.parameters import declare
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
@@ -63,7 +65,6 @@ class PolicyNode(Node):
         self.action_dim = ACTION_DIM[self.mode]
         self.period_ns = int(round(1e9 / float(p("control_rate_hz", 50.0))))
         self.exact_ticks = bool(p("exact_ticks", True))
-        self._next_tick_ns: int | None = None
         self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
         self.base_frame = p("base_frame", panda.BASE_LINK)  # the controller's frame (world = panda_link0)
         kind = p("agent", "scripted")
@@ -97,26 +98,22 @@ class PolicyNode(Node):
         if len(cameras) < len(self.depth_keys):
             raise ValueError(f"the agent needs {len(self.depth_keys)} depth images, parameter cameras names "
                              f"{len(cameras)}: {cameras}")
-        self._images: dict[str, collections.OrderedDict] = {}
         for key, camera in zip(self.depth_keys, cameras):
-            self._images[key] = collections.OrderedDict()
             self.create_subscription(Image, f"camera_{camera}/depth/image_raw",
                                      lambda msg, key=key: self._on_image(key, msg), IMAGE_QOS)
+        self.matcher = StampMatcher(self.period_ns, self.exact_ticks, self.depth_keys)
         self.rejected_images = 0
 
         self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS)
         self.create_subscription(PoseStamped, "ee_pose", self._on_pose, STATE_QOS)
         self.command_pub = self.create_publisher(OscCommand, "osc_command", STATE_QOS)
 
-        self._states: dict[int, JointState] = {}
-        self._poses: dict[int, PoseStamped] = {}
         self._mouth = np.array([1.0, 0.0, 0.0])
         self._tcp_flange: np.ndarray | None = None
         self._tool_vertices: np.ndarray | None = None
         self._episode_start_ns: int | None = None
         self._first = True
         self._index = None
-        self._sent: collections.OrderedDict[int, OscCommand] = collections.OrderedDict()  # recent, by stamp
         self.resent = 0
         self.latencies = collections.deque(maxlen=5000)
         self.actions = 0
@@ -138,31 +135,25 @@ class PolicyNode(Node):
         if not ok:
             self.get_logger().error("tool geometry with non-finite values: the agent ignores its shape")
         self._episode_start_ns = stamp_to_ns(msg.header.stamp)
-        self._sent.clear()  # a restarted simulator reuses stamps
+        self.matcher.new_episode()
         self._refusing = None  # (a hold of the last episode's pose means nothing in this one)
         self.agent.reset()
         self._first = True
         self.get_logger().info(f"new episode (tool {msg.name!r}): agent reset")
 
-    def _is_tick(self, t: int) -> bool:
-        if self.exact_ticks:
-            return t % self.period_ns == 0
-        return self._next_tick_ns is None or t >= self._next_tick_ns
-
     def _on_state(self, msg: JointState) -> None:
         t = stamp_to_ns(msg.header.stamp)
-        if self._is_tick(t):
-            self._states[t] = msg
+        if self.matcher.add_state(t, msg):
             self._try_act(t)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         t = stamp_to_ns(msg.header.stamp)
-        if t in self._sent:  # the controller asks again: the command may have been lost
-            self.command_pub.publish(self._sent[t])
+        again = self.matcher.sent_for(t)
+        if again is not None:  # the controller asks again: the command may have been lost
+            self.command_pub.publish(again)
             self.resent += 1
             return
-        if self._is_tick(t):
-            self._poses[t] = msg
+        if self.matcher.add_pose(t, msg):
             self._try_act(t)
 
     def _on_image(self, key: str, msg: Image) -> None:
@@ -177,43 +168,17 @@ class PolicyNode(Node):
             self.rejected_images += 1
             self.get_logger().warn(f"rejected {key} image #{self.rejected_images}: {err}", throttle_duration_sec=1.0)
             return
-        images = self._images[key]
         t = stamp_to_ns(msg.header.stamp)
-        images[t] = depth_observation(depth, self.depth_range)
-        while len(images) > 16:
-            images.popitem(last=False)
-        for waiting in sorted(self._states):
+        for waiting in self.matcher.add_image(key, t, depth_observation(depth, self.depth_range)):
             self._try_act(waiting)
-
-    def _depth_for(self, t: int) -> dict | None:
-        """The agent's depth inputs for the state at t; None while one is missing."""
-        out = {}
-        for key, images in self._images.items():
-            if self.exact_ticks:
-                image = images.get(t)
-            else:
-                older = [s for s in images if s <= t]
-                image = images[max(older)] if older else None
-            if image is None:
-                return None
-            out[key] = image
-        return out
 
     # ------------------------------------------------------------------------------ acting
     def _try_act(self, t: int) -> None:
-        if t not in self._states or t not in self._poses:
-            return
-        depth = self._depth_for(t) if self._images else None
-        if self._images and depth is None:
-            return  # waits for the camera images of this state
         started = time.perf_counter()
-        state, pose = self._states.pop(t), self._poses.pop(t)
-        if not self.exact_ticks:
-            self._next_tick_ns = t + self.period_ns
-        for old in [k for k in self._states if k < t]:
-            del self._states[old]
-        for old in [k for k in self._poses if k < t]:
-            del self._poses[old]
+        matched = self.matcher.take(t)
+        if matched is None:
+            return  # waits for the rest of the tick's inputs
+        state, pose, depth = matched
         try:
             obs = self._observation(t, state, pose)
             obs.depth = depth
@@ -248,9 +213,7 @@ class PolicyNode(Node):
         self.actions += 1
         self.command_pub.publish(msg)
         self.latencies.append(time.perf_counter() - started)
-        self._sent[t] = msg
-        while len(self._sent) > 8:
-            self._sent.popitem(last=False)
+        self.matcher.sent(t, msg)
 
     def _hold(self, t: int, state: JointState, pose: PoseStamped, err: NonFiniteAction) -> None:
         """A non-finite action is never published: the tick is answered with a hold of the tool's pose
@@ -281,9 +244,7 @@ class PolicyNode(Node):
         msg.stiffness = [float(v) for v in np.clip(hold.hold_stiffness, cfg.kp_min, cfg.kp_max)]
         msg.damping_ratio = [float(v) for v in np.clip(hold.hold_damping_ratio, cfg.zeta_min, cfg.zeta_max)]
         self.command_pub.publish(msg)
-        self._sent[t] = msg
-        while len(self._sent) > 8:
-            self._sent.popitem(last=False)
+        self.matcher.sent(t, msg)
 
     def _observation(self, t: int, state: JointState, pose: PoseStamped) -> AgentObservation:
         names = list(state.name)
@@ -311,7 +272,7 @@ class PolicyNode(Node):
         """Counts and latency: every 10 s while acting, and always at shutdown (final)."""
         if not (self.latencies or final):
             return
-        images = f", {self.rejected_images} depth images rejected" if self._images else ""
+        images = f", {self.rejected_images} depth images rejected" if self.depth_keys else ""
         text = f"{self.actions} actions ({self.skipped} skipped, {self.resent} resent, {self.refused} non-finite " \
                f"held{images})"
         if self.latencies:
