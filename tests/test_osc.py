@@ -339,8 +339,9 @@ def test_clamped_gain_map_is_srbs():
 def test_yaml_equals_the_defaults():
     params = yaml.safe_load((REPO / "regolith_osc_controller/config/controller.yaml").read_text())
     values = params["controller"]["ros__parameters"]
-    assert values == ControllerConfig().to_mapping()
-    assert ControllerConfig.from_mapping(values) == ControllerConfig()
+    core = {k: v for k, v in values.items() if k in ControllerConfig().to_mapping()}
+    assert core == ControllerConfig().to_mapping()  # the rest is the node's (tests/test_node_configs.py)
+    assert ControllerConfig.from_mapping(core) == ControllerConfig()
 
 
 def test_config_coercion_and_errors():

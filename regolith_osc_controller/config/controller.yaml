@@ -1,5 +1,7 @@
 # The controller node's parameters: one-to-one the fields of
-# regolith_osc_controller.config.ControllerConfig (the defaults; tests/test_osc.py keeps them equal).
+# regolith_osc_controller.config.ControllerConfig and of the node's own ControllerNodeConfig
+# (regolith_osc_controller.nodes.parameters), at their defaults (tests/test_node_configs.py keeps the
+# three equal).
 # Task-space 6-vectors are [x, y, z, rx, ry, rz] in the base frame; 7-vectors are per joint.
 # All parameters are read-only once the node runs.
 #   ros2 run regolith_osc_controller controller --ros-args --params-file controller.yaml -p mode:=ik
@@ -73,3 +75,10 @@ controller:
     joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6,
                   panda_joint7]
     base_frame: panda_link0
+
+    # --- lockstep (the node's own: ControllerNodeConfig) ------------------------------------------------
+    follow_tool_geometry: true    # the payload from the latched tool/geometry (a new tool: a new episode)
+    command_lockstep: false       # true: a control tick's joint state waits for the command stamped with it
+    command_rate_hz: 50.0         # the policy's rate: stamps that are multiples of 1/rate are control ticks
+    command_wait_timeout: 2.0     # wall s a state waits for its command, then answered anyway (a miss)
+    command_resend_period: 1.0    # wall s between repeats of a waiting state's ee_pose

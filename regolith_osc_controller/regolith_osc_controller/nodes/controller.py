@@ -6,7 +6,8 @@ that state's header.stamp (lockstep with the simulator) and the controller's sta
 ee_pose (geometry_msgs/PoseStamped, base_frame) of the tool center point. Times come from the
 messages' stamps, never from the wall clock, so the node works with use_sim_time.
 
-Parameters: every field of ControllerConfig (config/controller.yaml), read-only after start, and
+Parameters (config/controller.yaml, read-only after start): every field of ControllerConfig, and
+those of ControllerNodeConfig (regolith_osc_controller.nodes.parameters):
 - follow_tool_geometry (true): take the payload from the latched /tool/geometry
   (regolith_msgs/ToolGeometry) whenever a tool is mounted, instead of the static parameters (the TCP
   stays tcp_offset, the tool point of every tool: the tool's own centre point is not the policy's);
@@ -45,9 +46,9 @@ from regolith_contract.rotations import matrix_quaternion
 from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ConfigError, ControllerConfig
 from regolith_osc_controller.lockstep import LockstepGate, Verdict
-from regolith_osc_controller.nodes.parameters import CONTROLLER
+from regolith_osc_controller.nodes.parameters import CONTROLLER, ControllerNodeConfig
 from regolith_osc_controller.osc import CommandError, Controller, StateError, Status
-from regolith_ros.parameters import declare, declare_config
+from regolith_ros.parameters import declare_config
 from regolith_ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
 from regolith_ros.stamps import stamp_to_ns
@@ -59,16 +60,16 @@ MAX_QUEUED_STATES = 50  # lockstep: more states than this behind a waiting one a
 class ControllerNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("controller", **node_kwargs)
-        # read-only, checked and built by the config itself (types, ranges, and together)
-        self.config = declare_config(self, ControllerConfig)
+        # read-only, each checked by its rule, the core's config also by itself (values together)
+        self.config = declare_config(self, ControllerConfig, CONTROLLER)
+        self.node_config = node_config = declare_config(self, ControllerNodeConfig, CONTROLLER)
         self.controller = Controller(self.config)
         self.joint_names = list(self.config.joint_names)
-        self.follow_tool_geometry = bool(declare(self, "follow_tool_geometry", True, CONTROLLER))
-        self.command_lockstep = bool(declare(self, "command_lockstep", False, CONTROLLER))
-        command_rate = declare(self, "command_rate_hz", 50.0, CONTROLLER)
-        self.gate = LockstepGate(self.command_lockstep, int(round(1e9 / command_rate)),
-                                 declare(self, "command_wait_timeout", 2.0, CONTROLLER),
-                                 declare(self, "command_resend_period", 1.0, CONTROLLER), MAX_QUEUED_STATES)
+        self.follow_tool_geometry = node_config.follow_tool_geometry
+        self.command_lockstep = node_config.command_lockstep
+        self.gate = LockstepGate(self.command_lockstep, int(round(1e9 / node_config.command_rate_hz)),
+                                 node_config.command_wait_timeout, node_config.command_resend_period,
+                                 MAX_QUEUED_STATES)
         self.tool_name = ""
 
         self.effort_pub = self.create_publisher(JointEffortCommand, "joint_effort_command", STATE_QOS)

@@ -1,12 +1,14 @@
 """The controller node's parameter rules (regolith_ros.parameters): every ControllerConfig
 field, checked by the config itself (types, lengths, ranges, and together: kp_min <= kp_max, ...),
-plus the node's own lockstep parameters. ACTION_MAP names the fields that map actions to commands,
+plus the node's own lockstep parameters (ControllerNodeConfig). ACTION_MAP names the fields that map actions to commands,
 which the policy node declares too."""
 
 from __future__ import annotations
 
-from regolith_osc_controller.config import ConfigError, ControllerConfig
+import dataclasses
+
 from regolith_contract.actions import ACTION_SCALE_FIELDS
+from regolith_osc_controller.config import ConfigError, ControllerConfig
 from regolith_ros.parameters import Disallowed, Flag, NodeRules, ParameterError, positive
 
 ACTION_MAP = ACTION_SCALE_FIELDS  # the contract's action scales: the policy declares them too
@@ -31,6 +33,18 @@ def check_config(values: dict, names=FIELDS) -> None:
         ControllerConfig.from_mapping(given)
     except ConfigError as err:
         raise ParameterError(", ".join(sorted(given)), "...", f"not allowed together: {err}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerNodeConfig:
+    """The controller node's own parameters, besides every ControllerConfig field (config/controller.yaml
+    holds both; the node's docstring says what they do)."""
+
+    follow_tool_geometry: bool = True  # the payload from the latched tool/geometry
+    command_lockstep: bool = False  # a control tick's joint state waits for its command
+    command_rate_hz: float = 50.0  # the policy's rate: which stamps are control ticks
+    command_wait_timeout: float = 2.0  # wall s a state waits for its command (then a miss)
+    command_resend_period: float = 1.0  # wall s between repeats of a waiting state's ee_pose
 
 
 CONTROLLER = NodeRules("controller", {

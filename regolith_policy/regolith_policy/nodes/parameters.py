@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import os
 import sys
 
+from regolith_contract import panda
+from regolith_contract.actions import ActionScales
+from regolith_contract.observation import DEFAULT_CAMERAS, DEPTH_RANGE
 from regolith_osc_controller.nodes.parameters import ACTION_MAP, check_config, config_field
 from regolith_ros.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text, anything,
                                      finite, frame, identifiers, integer, joint_names, message, name, non_negative,
@@ -53,6 +57,26 @@ def _check_policy(values: dict) -> None:
         path = values.get("checkpoint", "")
         if not path or not os.path.isfile(os.path.expanduser(path)):
             raise ParameterError("checkpoint", path, "agent 'dreamer' needs an existing checkpoint file")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyNodeConfig(ActionScales):
+    """The policy node's parameters (config/policy.yaml): the action scales (the contract's, as the
+    controller's parameters of the same names), what builds observations and commands, and the agent's."""
+
+    mode: str = "adaptive"  # ik | osc-part | adaptive: the action's layout
+    control_rate_hz: float = 50.0  # the ticks it acts on
+    exact_ticks: bool = True  # stamps that are multiples of the period (lockstep); false: the first at or after
+    joint_names: tuple[str, ...] = panda.JOINT_NAMES
+    base_frame: str = panda.BASE_LINK  # the controller's frame (world = panda_link0)
+    agent: str = "scripted"  # scripted | random | dreamer
+    checkpoint: str = ""  # dreamer: policy.safetensors or a checkpoint
+    pile_center: tuple[float, ...] = (0.5, 0.0)  # scripted: where it digs (x, y, m)
+    pile_top: float = -0.118  # scripted: the pile's top (z, m)
+    seed: int = 0  # random and dreamer
+    cpu_low_precision: bool = True  # dreamer on a CPU: int8 weights for the large layers
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS  # depth0, depth1, ... of a visual agent, in order
+    depth_range: tuple[float, ...] = DEPTH_RANGE  # m, of the agent's uint8 depth encoding
 
 
 POLICY = NodeRules("policy", {

@@ -11,7 +11,8 @@ lockstep run is deterministic (an ee_pose repeated for a stamp it has answered, 
 again because the command did not arrive, gets the same command again, never a new action); without
 it (real hardware, arbitrary stamps) it acts on the first joint state at or after each control tick
 (the matching: regolith_policy.matching.StampMatcher).
-Parameters: agent (scripted | random | dreamer), checkpoint, mode (ik | osc-part | adaptive), the scripted
+Parameters (config/policy.yaml, read-only; PolicyNodeConfig in regolith_policy.nodes.parameters):
+agent (scripted | random | dreamer), checkpoint, mode (ik | osc-part | adaptive), the scripted
 agent's pile_center / pile_top, the DreamerV3 agent's seed and cpu_low_precision (on a CPU, int8
 weights for the large layers, about twice as fast; false: float32), and the controller's action
 scales and gain ranges (they map actions to commands).
@@ -41,15 +42,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
 from regolith_contract import panda
-from regolith_contract.actions import ACTION_DIM, action_to_command, parse_mode
-from regolith_contract.observation import DEFAULT_CAMERAS, DEPTH_RANGE, depth_observation
+from regolith_contract.actions import ACTION_DIM, ACTION_SCALE_FIELDS, action_to_command, parse_mode
+from regolith_contract.observation import depth_observation
 from regolith_contract.rotations import matrix_quaternion, quaternion_matrix, rotvec_to_quaternion
 from regolith_msgs.msg import OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action, make_agent
 from regolith_policy.matching import StampMatcher
-from regolith_policy.nodes.parameters import POLICY
-from regolith_ros.parameters import declare
+from regolith_policy.nodes.parameters import POLICY, PolicyNodeConfig
+from regolith_ros.parameters import declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
 from regolith_ros.stamps import stamp_to_ns
@@ -60,28 +61,25 @@ class PolicyNode(Node):
         """`agent`: act through this object instead of the one the parameters name (the ROS-backed
         environment passes its own, see regolith_policy.ros_env)."""
         super().__init__(node_name, **node_options)
-        p = lambda name, default: declare(self, name, default, POLICY)  # noqa: E731
-        self.mode = parse_mode(p("mode", "adaptive"))
+        self.node_config = cfg = declare_config(self, PolicyNodeConfig, POLICY)  # read-only, each by its rule
+        self.mode = parse_mode(cfg.mode)
         self.action_dim = ACTION_DIM[self.mode]
-        self.period_ns = int(round(1e9 / float(p("control_rate_hz", 50.0))))
-        self.exact_ticks = bool(p("exact_ticks", True))
-        self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
-        self.base_frame = p("base_frame", panda.BASE_LINK)  # the controller's frame (world = panda_link0)
-        kind = p("agent", "scripted")
+        self.period_ns = int(round(1e9 / cfg.control_rate_hz))
+        self.exact_ticks = cfg.exact_ticks
+        self.joint_names = list(cfg.joint_names)
+        self.base_frame = cfg.base_frame
         options = {}
-        if kind == "scripted":
-            options = {"pile_center": tuple(p("pile_center", [0.5, 0.0])), "pile_top": float(p("pile_top", -0.118))}
-        elif kind == "dreamer":
-            options = {"seed": int(p("seed", 0)), "low_precision": bool(p("cpu_low_precision", True))}
-        elif kind == "random":
-            options = {"seed": int(p("seed", 0))}
-        self.controller_config = ControllerConfig.from_mapping({
-            k: p(k, v) for k, v in ControllerConfig().to_mapping().items()
-            if k in ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max",
-                     "gain_mapping", "stiffness_scale", "damping_ratio_scale")})
+        if cfg.agent == "scripted":
+            options = {"pile_center": tuple(cfg.pile_center), "pile_top": float(cfg.pile_top)}
+        elif cfg.agent == "dreamer":
+            options = {"seed": int(cfg.seed), "low_precision": bool(cfg.cpu_low_precision)}
+        elif cfg.agent == "random":
+            options = {"seed": int(cfg.seed)}
+        # the action scales checked together (kp_min <= kp_max, ...) as the controller checks them
+        self.controller_config = ControllerConfig.from_mapping({k: getattr(cfg, k) for k in ACTION_SCALE_FIELDS})
         if agent is None:
-            self.agent = make_agent(kind, self.action_dim, p("checkpoint", ""), **options)
-            self.kind = kind
+            self.agent = make_agent(cfg.agent, self.action_dim, cfg.checkpoint, **options)
+            self.kind = cfg.agent
         else:
             self.agent, self.kind = agent, type(agent).__name__
 
@@ -92,8 +90,8 @@ class PolicyNode(Node):
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         # depth inputs the agent asks for (depth0, depth1, ...), from the cameras in that order
         self.depth_keys = [k for k in getattr(self.agent, "keys", ()) if k.startswith("depth")]
-        cameras = list(p("cameras", list(DEFAULT_CAMERAS)))
-        self.depth_range = tuple(float(v) for v in p("depth_range", list(DEPTH_RANGE)))
+        cameras = list(cfg.cameras)
+        self.depth_range = tuple(float(v) for v in cfg.depth_range)
         depth_observation(np.zeros((1, 1)), self.depth_range)  # a bad range fails here, at start-up
         if len(cameras) < len(self.depth_keys):
             raise ValueError(f"the agent needs {len(self.depth_keys)} depth images, parameter cameras names "

@@ -1,0 +1,63 @@
+"""Every node configured the same way: a typed config (dataclasses), config/<node>.yaml in its package,
+and the parameters the node declares equal to both, names and defaults.
+
+NODE_CONFIGS is the registry: one entry per node, (yaml file, node name in it, its config dataclasses,
+a function that builds the node in this process). A node of another package is added with one line
+(and its yaml); the test below runs over all of them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+
+from regolith_ros.parameters import COMMON, config_values
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _controller():
+    from regolith_osc_controller.config import ControllerConfig
+    from regolith_osc_controller.nodes.controller import ControllerNode
+    from regolith_osc_controller.nodes.parameters import ControllerNodeConfig
+    return ControllerNode, (ControllerConfig, ControllerNodeConfig)
+
+
+def _policy():
+    from regolith_policy.nodes.parameters import PolicyNodeConfig
+    from regolith_policy.nodes.policy import PolicyNode
+    return PolicyNode, (PolicyNodeConfig,)
+
+
+NODE_CONFIGS = {  # node -> (its yaml, the node's name in it, () -> (node class, config dataclasses))
+    "controller": ("regolith_osc_controller/config/controller.yaml", "controller", _controller),
+    "policy": ("regolith_policy/config/policy.yaml", "policy", _policy),
+}
+
+
+@pytest.mark.parametrize("node", sorted(NODE_CONFIGS))
+def test_declared_parameters_equal_the_config_and_the_yaml(node):
+    path, name, load = NODE_CONFIGS[node]
+    node_class, configs = load()
+    documented = yaml.safe_load((REPO / path).read_text())[name]["ros__parameters"]
+    defaults = {}
+    for config in configs:
+        values = config_values(config())
+        assert not set(values) & set(defaults), f"{config.__name__} repeats a parameter"
+        defaults.update(values)
+    assert documented == defaults, f"{path} differs from {[c.__name__ for c in configs]}"
+
+    rclpy.init()
+    try:
+        instance = node_class()
+        try:
+            declared = {n: p.value for n, p in instance._parameters.items() if n not in COMMON}
+            read_only = [n for n in declared if not instance.describe_parameter(n).read_only]
+        finally:
+            instance.destroy_node()
+    finally:
+        rclpy.shutdown()
+    assert declared == defaults
+    assert not read_only, f"{node} declares writable parameters: {read_only}"
