@@ -31,7 +31,6 @@ torque. On shutdown it publishes a zero torque (g(q) when add_gravity).
 
 from __future__ import annotations
 
-import collections
 import sys
 import time
 
@@ -48,6 +47,7 @@ from regolith_osc_controller.config import ConfigError, ControllerConfig
 from regolith_osc_controller.lockstep import LockstepGate, Verdict
 from regolith_osc_controller.nodes.parameters import CONTROLLER, ControllerNodeConfig
 from regolith_osc_controller.osc import CommandError, Controller, StateError, Status
+from regolith_osc_controller.state import JointOrder, PoseHistory
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
@@ -83,14 +83,8 @@ class ControllerNode(Node):
             # node's clock would never fire while it waits
             self.create_timer(self.gate.timer_period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-        # TCP poses of recent joint states by stamp: a command's displacement applies to the pose
-        # at its header.stamp (the observation it answers) when known, else to the latest pose.
-        self._poses: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._pose_stamps: collections.deque[int] = collections.deque()
-        self._pose_history = max(1, int(np.ceil((self.config.command_timeout
-                                                 + self.config.command_future_tolerance)
-                                                * self.config.control_rate_hz)) + 1)
-        self._index_cache: tuple[tuple[str, ...], np.ndarray] | None = None
+        self._joints = JointOrder(self.joint_names)
+        self._poses = PoseHistory.for_config(self.config)  # a command applies to the pose at its stamp
         self._last_state_stamp = None
         self._last_state_ns: int | None = None
         self.states = 0
@@ -101,23 +95,7 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------------------ joint states
     def _parse_state(self, msg: JointState) -> tuple[np.ndarray, np.ndarray]:
-        names = tuple(msg.name)
-        if len(msg.position) != len(names) or len(msg.velocity) != len(names):
-            raise StateError(f"JointState has {len(names)} names, {len(msg.position)} positions and "
-                             f"{len(msg.velocity)} velocities")
-        if self._index_cache is None or self._index_cache[0] != names:
-            if len(set(names)) != len(names):
-                raise StateError(f"JointState has duplicate names {list(names)}")
-            missing = [n for n in self.joint_names if n not in names]
-            if missing:
-                raise StateError(f"JointState lacks joints {missing} (has {list(names)})")
-            self._index_cache = (names, np.array([names.index(n) for n in self.joint_names]))
-        index = self._index_cache[1]
-        q = np.asarray(msg.position, dtype=float)[index]
-        qd = np.asarray(msg.velocity, dtype=float)[index]
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            raise StateError(f"non-finite joint state q={q.tolist()} qd={qd.tolist()}")
-        return q, qd
+        return self._joints.vectors(msg.name, msg.position, msg.velocity)
 
     def _on_joint_state(self, msg: JointState) -> None:
         self.states += 1
@@ -181,7 +159,6 @@ class ControllerNode(Node):
                     f"{t_ns * 1e-9:.3f} s (new episode?): controller reset, holding the new pose")
                 self.controller.reset()
                 self._poses.clear()
-                self._pose_stamps.clear()
             tau = self.controller.compute(q, qd, t_ns * 1e-9)
             self._last_state_ns = t_ns
             self._last_state_stamp = stamp
@@ -213,11 +190,7 @@ class ControllerNode(Node):
         self._record_pose(stamp, t_ns, p, R)
 
     def _record_pose(self, stamp, t_ns: int, p: np.ndarray, R: np.ndarray) -> None:
-        if t_ns not in self._poses:
-            self._pose_stamps.append(t_ns)
-            while len(self._pose_stamps) > self._pose_history:
-                self._poses.pop(self._pose_stamps.popleft(), None)
-        self._poses[t_ns] = (p, R)
+        self._poses.put(t_ns, p, R)
         x, y, z, w = matrix_quaternion(R)
         msg = PoseStamped()
         msg.header.stamp = stamp
@@ -250,7 +223,6 @@ class ControllerNode(Node):
         self.tool_name = msg.name
         self.gate.tool_mounted(stamp_to_ns(msg.header.stamp))
         self._poses.clear()
-        self._pose_stamps.clear()
         self.get_logger().info(f"tool {msg.name!r} mounted: TCP {np.round(tcp, 4).tolist()} m, payload "
                                f"{msg.mass:.3f} kg")
         if self.gate.pending is not None and self.gate.is_stale(self.gate.pending.t_ns):

@@ -194,24 +194,10 @@ class PolicyNode(Node):
             self.get_logger().info(f"the agent acts again at t={t * 1e-9:.3f} s, after {self.refused - before} "
                                    f"non-finite actions held since t={since * 1e-9:.3f} s")
             self._refusing = None
-        msg = OscCommand()
-        msg.header.stamp = state.header.stamp
-        msg.header.frame_id = self.base_frame
-        msg.mode = int(self.mode)
-        msg.displacement.translation.x, msg.displacement.translation.y, msg.displacement.translation.z = (
-            float(v) for v in command.translation)
-        qx, qy, qz, qw = rotvec_to_quaternion(command.rotation)
-        msg.displacement.rotation.x, msg.displacement.rotation.y = qx, qy
-        msg.displacement.rotation.z, msg.displacement.rotation.w = qz, qw
-        if command.stiffness is not None:
-            msg.stiffness = [float(v) for v in command.stiffness]
-        if command.damping_ratio is not None:
-            msg.damping_ratio = [float(v) for v in command.damping_ratio]
-        msg.action = [float(v) for v in action]
         self.actions += 1
-        self.command_pub.publish(msg)
+        self._send(t, state.header.stamp, command.translation, rotvec_to_quaternion(command.rotation),
+                   command.stiffness, command.damping_ratio, action)
         self.latencies.append(time.perf_counter() - started)
-        self.matcher.sent(t, msg)
 
     def _hold(self, t: int, state: JointState, pose: PoseStamped, err: NonFiniteAction) -> None:
         """A non-finite action is never published: the tick is answered with a hold of the tool's pose
@@ -228,19 +214,27 @@ class PolicyNode(Node):
         self.refused += 1
         _, tcp0, R0, _ = self._refusing
         cfg, hold = self.controller_config, ControllerConfig()
-        msg = OscCommand()
-        msg.header.stamp = state.header.stamp
-        msg.header.frame_id = self.base_frame
-        msg.mode = int(self.mode)
         back = tcp0 - tcp
         back *= min(1.0, 0.9 * hold.max_translation / max(float(np.linalg.norm(back)), 1e-12))
-        msg.displacement.translation.x, msg.displacement.translation.y, msg.displacement.translation.z = (
-            float(v) for v in back)
-        qx, qy, qz, qw = matrix_quaternion(R0 @ R.T)
-        msg.displacement.rotation.x, msg.displacement.rotation.y = float(qx), float(qy)
-        msg.displacement.rotation.z, msg.displacement.rotation.w = float(qz), float(qw)
-        msg.stiffness = [float(v) for v in np.clip(hold.hold_stiffness, cfg.kp_min, cfg.kp_max)]
-        msg.damping_ratio = [float(v) for v in np.clip(hold.hold_damping_ratio, cfg.zeta_min, cfg.zeta_max)]
+        self._send(t, state.header.stamp, back, matrix_quaternion(R0 @ R.T),
+                   np.clip(hold.hold_stiffness, cfg.kp_min, cfg.kp_max),
+                   np.clip(hold.hold_damping_ratio, cfg.zeta_min, cfg.zeta_max))
+
+    def _send(self, t: int, stamp, translation, xyzw, stiffness=None, damping_ratio=None, action=None) -> None:
+        """Publish the command answering the tick at t (and keep it for a repeated ee_pose)."""
+        msg = OscCommand()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.base_frame
+        msg.mode = int(self.mode)
+        tr, rot = msg.displacement.translation, msg.displacement.rotation
+        tr.x, tr.y, tr.z = (float(v) for v in translation)
+        rot.x, rot.y, rot.z, rot.w = (float(v) for v in xyzw)
+        if stiffness is not None:
+            msg.stiffness = [float(v) for v in stiffness]
+        if damping_ratio is not None:
+            msg.damping_ratio = [float(v) for v in damping_ratio]
+        if action is not None:
+            msg.action = [float(v) for v in action]
         self.command_pub.publish(msg)
         self.matcher.sent(t, msg)
 
