@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-CORE_PACKAGES = ["regolith_sim", "regolith_osc_controller", "regolith_policy"]
+CORE_PACKAGES = ["regolith_contract", "regolith_sim", "regolith_osc_controller", "regolith_policy"]
 
 CHECK = textwrap.dedent("""
     import importlib, pkgutil, sys

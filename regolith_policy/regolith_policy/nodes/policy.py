@@ -41,7 +41,6 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
-from regolith_contract import panda
 from regolith_contract.actions import ACTION_DIM, ACTION_SCALE_FIELDS, action_to_command, parse_mode
 from regolith_contract.observation import depth_observation
 from regolith_contract.rotations import matrix_quaternion, quaternion_matrix, rotvec_to_quaternion
