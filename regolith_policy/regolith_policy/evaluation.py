@@ -31,14 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from regolith_osc_controller.actions import ACTION_DIM, parse_mode
+from regolith_contract.actions import ACTION_DIM, parse_mode
+from regolith_contract.rewards import METRIC_NAMES, PAPER_METRICS, REWARD_TERMS
 from regolith_osc_controller.config import ControllerConfig
 from regolith_policy.agents import CheckpointError, make_agent
 from regolith_policy.env import EnvConfig, ExcavationEnv
 from regolith_sim.granular import GranularConfig
 from regolith_sim.procedural import HELDOUT_NAMES, SPECIALIST_NAME, tool_by_name
 from regolith_sim.simulation import SimConfig
-from regolith_sim.task import METRIC_NAMES, PAPER_METRICS, REWARD_TERMS, TaskConfig
+from regolith_sim.task import TaskConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 MODES = ("ik", "osc-part", "adaptive", "visual")  # visual: adaptive actions plus the two depth maps
