@@ -9,8 +9,10 @@ With `exact_ticks` (the default, for the lockstep simulator) it acts on every jo
 is a multiple of 1/control_rate_hz (50 Hz), once the ee_pose of the same stamp has arrived, so a
 lockstep run is deterministic (an ee_pose repeated for a stamp it has answered, the controller asking
 again because the command did not arrive, gets the same command again, never a new action); without
-it (real hardware, arbitrary stamps) it acts on the first joint state at or after each control tick.
-Parameters: agent (scripted | dreamer), checkpoint, mode (ik | osc-part | adaptive), the scripted
+it (real hardware, arbitrary stamps) it acts on the first joint state at or after each control tick
+(the matching: regolith_policy.matching.StampMatcher).
+Parameters (config/policy.yaml, read-only; PolicyNodeConfig in regolith_policy.nodes.parameters):
+agent (scripted | random | dreamer), checkpoint, mode (ik | osc-part | adaptive), the scripted
 agent's pile_center / pile_top, the DreamerV3 agent's seed and cpu_low_precision (on a CPU, int8
 weights for the large layers, about twice as fast; false: float32), and the controller's action
 scales and gain ranges (they map actions to commands).
@@ -21,7 +23,7 @@ refused at start-up (exit code 2).
 
 A visual agent (a checkpoint with depth0 / depth1 inputs) also needs the depth cameras' images:
 camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1, metres) of the cameras named in `cameras`
-(depth0 = the first), encoded for the agent by regolith_sim.render.depth_observation over
+(depth0 = the first), encoded for the agent by regolith_contract.observation.depth_observation over
 depth_range. With exact_ticks it waits for the images stamped with the tick's joint state (the depth
 camera node renders every tick at rate 50, config/visual.yaml); without, it takes each camera's
 newest image not newer than the state (and waits for the first ones).
@@ -30,48 +32,27 @@ newest image not newer than the state (and waits for the first ones).
 from __future__ import annotations
 
 import collections
-import signal
 import sys
-import threading
 import time
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState
 
+from regolith_contract.actions import ACTION_DIM, ACTION_SCALE_FIELDS, action_to_command, parse_mode
+from regolith_contract.observation import depth_observation
+from regolith_contract.rotations import matrix_quaternion, quaternion_matrix, rotvec_to_quaternion
 from regolith_msgs.msg import OscCommand, ToolGeometry
-from regolith_osc_controller.actions import ACTION_DIM, action_to_command, parse_mode
 from regolith_osc_controller.config import ControllerConfig
-from regolith_osc_controller.osc import matrix_quaternion, quaternion_matrix
 from regolith_policy.agents import AgentObservation, CheckpointError, NonFiniteAction, finite_action, make_agent
-from regolith_sim import panda
-from regolith_policy.nodes.parameters import POLICY
-from regolith_sim.nodes.parameters import declare, init
-from regolith_sim.render.camera import default_cameras
-from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
-
-STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-def stamp_to_ns(stamp) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-
-def rotvec_to_quaternion(r: np.ndarray) -> tuple[float, float, float, float]:
-    angle = float(np.linalg.norm(r))
-    if angle < 1e-12:
-        return 0.0, 0.0, 0.0, 1.0
-    axis = r / angle
-    s = np.sin(angle / 2)
-    return float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), float(np.cos(angle / 2))
+from regolith_policy.matching import StampMatcher
+from regolith_policy.nodes.parameters import POLICY, PolicyNodeConfig
+from regolith_ros.parameters import declare_config
+from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
+from regolith_ros.run import run_node
+from regolith_ros.stamps import stamp_to_ns
 
 
 class PolicyNode(Node):
@@ -79,29 +60,25 @@ class PolicyNode(Node):
         """`agent`: act through this object instead of the one the parameters name (the ROS-backed
         environment passes its own, see regolith_policy.ros_env)."""
         super().__init__(node_name, **node_options)
-        p = lambda name, default: declare(self, name, default, POLICY)  # noqa: E731
-        self.mode = parse_mode(p("mode", "adaptive"))
+        self.node_config = cfg = declare_config(self, PolicyNodeConfig, POLICY)  # read-only, each by its rule
+        self.mode = parse_mode(cfg.mode)
         self.action_dim = ACTION_DIM[self.mode]
-        self.period_ns = int(round(1e9 / float(p("control_rate_hz", 50.0))))
-        self.exact_ticks = bool(p("exact_ticks", True))
-        self._next_tick_ns: int | None = None
-        self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
-        self.base_frame = p("base_frame", panda.BASE_LINK)  # the controller's frame (world = panda_link0)
-        kind = p("agent", "scripted")
+        self.period_ns = int(round(1e9 / cfg.control_rate_hz))
+        self.exact_ticks = cfg.exact_ticks
+        self.joint_names = list(cfg.joint_names)
+        self.base_frame = cfg.base_frame
         options = {}
-        if kind == "scripted":
-            options = {"pile_center": tuple(p("pile_center", [0.5, 0.0])), "pile_top": float(p("pile_top", -0.118))}
-        elif kind == "dreamer":
-            options = {"seed": int(p("seed", 0)), "low_precision": bool(p("cpu_low_precision", True))}
-        elif kind == "random":
-            options = {"seed": int(p("seed", 0))}
-        self.controller_config = ControllerConfig.from_mapping({
-            k: p(k, v) for k, v in ControllerConfig().to_mapping().items()
-            if k in ("translation_scale", "rotation_scale", "kp_min", "kp_max", "zeta_min", "zeta_max",
-                     "gain_mapping", "stiffness_scale", "damping_ratio_scale")})
+        if cfg.agent == "scripted":
+            options = {"pile_center": tuple(cfg.pile_center), "pile_top": float(cfg.pile_top)}
+        elif cfg.agent == "dreamer":
+            options = {"seed": int(cfg.seed), "low_precision": bool(cfg.cpu_low_precision)}
+        elif cfg.agent == "random":
+            options = {"seed": int(cfg.seed)}
+        # the action scales checked together (kp_min <= kp_max, ...) as the controller checks them
+        self.controller_config = ControllerConfig.from_mapping({k: getattr(cfg, k) for k in ACTION_SCALE_FIELDS})
         if agent is None:
-            self.agent = make_agent(kind, self.action_dim, p("checkpoint", ""), **options)
-            self.kind = kind
+            self.agent = make_agent(cfg.agent, self.action_dim, cfg.checkpoint, **options)
+            self.kind = cfg.agent
         else:
             self.agent, self.kind = agent, type(agent).__name__
 
@@ -112,32 +89,28 @@ class PolicyNode(Node):
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         # depth inputs the agent asks for (depth0, depth1, ...), from the cameras in that order
         self.depth_keys = [k for k in getattr(self.agent, "keys", ()) if k.startswith("depth")]
-        cameras = list(p("cameras", [c.name for c in default_cameras()]))
-        self.depth_range = tuple(float(v) for v in p("depth_range", list(DEPTH_RANGE)))
+        cameras = list(cfg.cameras)
+        self.depth_range = tuple(float(v) for v in cfg.depth_range)
         depth_observation(np.zeros((1, 1)), self.depth_range)  # a bad range fails here, at start-up
         if len(cameras) < len(self.depth_keys):
             raise ValueError(f"the agent needs {len(self.depth_keys)} depth images, parameter cameras names "
                              f"{len(cameras)}: {cameras}")
-        self._images: dict[str, collections.OrderedDict] = {}
         for key, camera in zip(self.depth_keys, cameras):
-            self._images[key] = collections.OrderedDict()
             self.create_subscription(Image, f"camera_{camera}/depth/image_raw",
                                      lambda msg, key=key: self._on_image(key, msg), IMAGE_QOS)
+        self.matcher = StampMatcher(self.period_ns, self.exact_ticks, self.depth_keys)
         self.rejected_images = 0
 
         self.create_subscription(JointState, "joint_states", self._on_state, STATE_QOS)
         self.create_subscription(PoseStamped, "ee_pose", self._on_pose, STATE_QOS)
         self.command_pub = self.create_publisher(OscCommand, "osc_command", STATE_QOS)
 
-        self._states: dict[int, JointState] = {}
-        self._poses: dict[int, PoseStamped] = {}
         self._mouth = np.array([1.0, 0.0, 0.0])
         self._tcp_flange: np.ndarray | None = None
         self._tool_vertices: np.ndarray | None = None
         self._episode_start_ns: int | None = None
         self._first = True
         self._index = None
-        self._sent: collections.OrderedDict[int, OscCommand] = collections.OrderedDict()  # recent, by stamp
         self.resent = 0
         self.latencies = collections.deque(maxlen=5000)
         self.actions = 0
@@ -159,31 +132,25 @@ class PolicyNode(Node):
         if not ok:
             self.get_logger().error("tool geometry with non-finite values: the agent ignores its shape")
         self._episode_start_ns = stamp_to_ns(msg.header.stamp)
-        self._sent.clear()  # a restarted simulator reuses stamps
+        self.matcher.new_episode()
         self._refusing = None  # (a hold of the last episode's pose means nothing in this one)
         self.agent.reset()
         self._first = True
         self.get_logger().info(f"new episode (tool {msg.name!r}): agent reset")
 
-    def _is_tick(self, t: int) -> bool:
-        if self.exact_ticks:
-            return t % self.period_ns == 0
-        return self._next_tick_ns is None or t >= self._next_tick_ns
-
     def _on_state(self, msg: JointState) -> None:
         t = stamp_to_ns(msg.header.stamp)
-        if self._is_tick(t):
-            self._states[t] = msg
+        if self.matcher.add_state(t, msg):
             self._try_act(t)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         t = stamp_to_ns(msg.header.stamp)
-        if t in self._sent:  # the controller asks again: the command may have been lost
-            self.command_pub.publish(self._sent[t])
+        again = self.matcher.sent_for(t)
+        if again is not None:  # the controller asks again: the command may have been lost
+            self.command_pub.publish(again)
             self.resent += 1
             return
-        if self._is_tick(t):
-            self._poses[t] = msg
+        if self.matcher.add_pose(t, msg):
             self._try_act(t)
 
     def _on_image(self, key: str, msg: Image) -> None:
@@ -198,43 +165,17 @@ class PolicyNode(Node):
             self.rejected_images += 1
             self.get_logger().warn(f"rejected {key} image #{self.rejected_images}: {err}", throttle_duration_sec=1.0)
             return
-        images = self._images[key]
         t = stamp_to_ns(msg.header.stamp)
-        images[t] = depth_observation(depth, self.depth_range)
-        while len(images) > 16:
-            images.popitem(last=False)
-        for waiting in sorted(self._states):
+        for waiting in self.matcher.add_image(key, t, depth_observation(depth, self.depth_range)):
             self._try_act(waiting)
-
-    def _depth_for(self, t: int) -> dict | None:
-        """The agent's depth inputs for the state at t; None while one is missing."""
-        out = {}
-        for key, images in self._images.items():
-            if self.exact_ticks:
-                image = images.get(t)
-            else:
-                older = [s for s in images if s <= t]
-                image = images[max(older)] if older else None
-            if image is None:
-                return None
-            out[key] = image
-        return out
 
     # ------------------------------------------------------------------------------ acting
     def _try_act(self, t: int) -> None:
-        if t not in self._states or t not in self._poses:
-            return
-        depth = self._depth_for(t) if self._images else None
-        if self._images and depth is None:
-            return  # waits for the camera images of this state
         started = time.perf_counter()
-        state, pose = self._states.pop(t), self._poses.pop(t)
-        if not self.exact_ticks:
-            self._next_tick_ns = t + self.period_ns
-        for old in [k for k in self._states if k < t]:
-            del self._states[old]
-        for old in [k for k in self._poses if k < t]:
-            del self._poses[old]
+        matched = self.matcher.take(t)
+        if matched is None:
+            return  # waits for the rest of the tick's inputs
+        state, pose, depth = matched
         try:
             obs = self._observation(t, state, pose)
             obs.depth = depth
@@ -252,26 +193,10 @@ class PolicyNode(Node):
             self.get_logger().info(f"the agent acts again at t={t * 1e-9:.3f} s, after {self.refused - before} "
                                    f"non-finite actions held since t={since * 1e-9:.3f} s")
             self._refusing = None
-        msg = OscCommand()
-        msg.header.stamp = state.header.stamp
-        msg.header.frame_id = self.base_frame
-        msg.mode = int(self.mode)
-        msg.displacement.translation.x, msg.displacement.translation.y, msg.displacement.translation.z = (
-            float(v) for v in command.translation)
-        qx, qy, qz, qw = rotvec_to_quaternion(command.rotation)
-        msg.displacement.rotation.x, msg.displacement.rotation.y = qx, qy
-        msg.displacement.rotation.z, msg.displacement.rotation.w = qz, qw
-        if command.stiffness is not None:
-            msg.stiffness = [float(v) for v in command.stiffness]
-        if command.damping_ratio is not None:
-            msg.damping_ratio = [float(v) for v in command.damping_ratio]
-        msg.action = [float(v) for v in action]
         self.actions += 1
-        self.command_pub.publish(msg)
+        self._send(t, state.header.stamp, command.translation, rotvec_to_quaternion(command.rotation),
+                   command.stiffness, command.damping_ratio, action)
         self.latencies.append(time.perf_counter() - started)
-        self._sent[t] = msg
-        while len(self._sent) > 8:
-            self._sent.popitem(last=False)
 
     def _hold(self, t: int, state: JointState, pose: PoseStamped, err: NonFiniteAction) -> None:
         """A non-finite action is never published: the tick is answered with a hold of the tool's pose
@@ -288,23 +213,29 @@ class PolicyNode(Node):
         self.refused += 1
         _, tcp0, R0, _ = self._refusing
         cfg, hold = self.controller_config, ControllerConfig()
-        msg = OscCommand()
-        msg.header.stamp = state.header.stamp
-        msg.header.frame_id = self.base_frame
-        msg.mode = int(self.mode)
         back = tcp0 - tcp
         back *= min(1.0, 0.9 * hold.max_translation / max(float(np.linalg.norm(back)), 1e-12))
-        msg.displacement.translation.x, msg.displacement.translation.y, msg.displacement.translation.z = (
-            float(v) for v in back)
-        qx, qy, qz, qw = matrix_quaternion(R0 @ R.T)
-        msg.displacement.rotation.x, msg.displacement.rotation.y = float(qx), float(qy)
-        msg.displacement.rotation.z, msg.displacement.rotation.w = float(qz), float(qw)
-        msg.stiffness = [float(v) for v in np.clip(hold.hold_stiffness, cfg.kp_min, cfg.kp_max)]
-        msg.damping_ratio = [float(v) for v in np.clip(hold.hold_damping_ratio, cfg.zeta_min, cfg.zeta_max)]
+        self._send(t, state.header.stamp, back, matrix_quaternion(R0 @ R.T),
+                   np.clip(hold.hold_stiffness, cfg.kp_min, cfg.kp_max),
+                   np.clip(hold.hold_damping_ratio, cfg.zeta_min, cfg.zeta_max))
+
+    def _send(self, t: int, stamp, translation, xyzw, stiffness=None, damping_ratio=None, action=None) -> None:
+        """Publish the command answering the tick at t (and keep it for a repeated ee_pose)."""
+        msg = OscCommand()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.base_frame
+        msg.mode = int(self.mode)
+        tr, rot = msg.displacement.translation, msg.displacement.rotation
+        tr.x, tr.y, tr.z = (float(v) for v in translation)
+        rot.x, rot.y, rot.z, rot.w = (float(v) for v in xyzw)
+        if stiffness is not None:
+            msg.stiffness = [float(v) for v in stiffness]
+        if damping_ratio is not None:
+            msg.damping_ratio = [float(v) for v in damping_ratio]
+        if action is not None:
+            msg.action = [float(v) for v in action]
         self.command_pub.publish(msg)
-        self._sent[t] = msg
-        while len(self._sent) > 8:
-            self._sent.popitem(last=False)
+        self.matcher.sent(t, msg)
 
     def _observation(self, t: int, state: JointState, pose: PoseStamped) -> AgentObservation:
         names = list(state.name)
@@ -332,7 +263,7 @@ class PolicyNode(Node):
         """Counts and latency: every 10 s while acting, and always at shutdown (final)."""
         if not (self.latencies or final):
             return
-        images = f", {self.rejected_images} depth images rejected" if self._images else ""
+        images = f", {self.rejected_images} depth images rejected" if self.depth_keys else ""
         text = f"{self.actions} actions ({self.skipped} skipped, {self.resent} resent, {self.refused} non-finite " \
                f"held{images})"
         if self.latencies:
@@ -344,38 +275,15 @@ class PolicyNode(Node):
             print(f"[policy] {text}", flush=True)
 
 
-def main(args=None) -> int:
-    # Own signal handling, as the controller's: rclpy's default handler shuts the context down while
-    # the executor may be taking a message, which can raise out of spin (seen: "Unable to convert
-    # call argument") and end the node with an error instead of its report.
-    try:
-        init(args, signal_handler_options=SignalHandlerOptions.NO)
-    except ValueError as err:  # a missing --params-file, bad ROS arguments
-        print(f"[policy] cannot start: {err}", file=sys.stderr, flush=True)
-        return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        node = PolicyNode()
-    except (CheckpointError, ValueError) as err:
-        print(f"[policy] cannot start: {err}", file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
-        return 2
+def _ready(node: PolicyNode) -> None:
     int8 = getattr(getattr(node.agent, "policy", None), "int8_weights", 0)
     node.get_logger().info(f"policy ready: agent {node.kind}, mode {node.mode.label} ({node.action_dim}-D)"
                            + (f", {int8 / 1e6:.1f}M int8 weights (cpu_low_precision)" if int8 else ""))
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while rclpy.ok() and not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    finally:
-        node._report(final=True)
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+
+def main(args=None) -> int:
+    return run_node(PolicyNode, args, name="policy", errors=(CheckpointError, ValueError), failure="cannot start",
+                    on_ready=_ready, on_stop=lambda node, _: node._report(final=True))
 
 
 if __name__ == "__main__":
