@@ -93,6 +93,7 @@ BAD_SETTINGS = [
     ("simulator.terrain=seed:xyz", "'terrain' = 'seed:xyz'"),
     ("simulator.no_such_param=1", "'no_such_param' = 1 is not allowed: simulator has no such parameter"),
     ("controller.command_rate_hz=0.0", "'command_rate_hz' = 0.0"),
+    ("controller.control_rate_hz=250.0", "controller's 'control_rate_hz' was renamed 'physics_rate_hz'"),
     ("controller.kp_max=[1, 2]", "'kp_max' = [1, 2]"),
     ("depth_camera.front.fov_deg=0", "'front.fov_deg' = 0"),
     ("policy.agent=dreamer", "'checkpoint' = '' is not allowed: agent 'dreamer' needs an existing checkpoint"),

@@ -285,6 +285,9 @@ PROCESS_CASES = [
     ("regolith_sim", "simulator", "tool:=no_such_tool", "'tool' = 'no_such_tool'"),
     ("regolith_sim", "depth_camera", "front.fov_deg:=180", "'front.fov_deg' = 180"),
     ("regolith_osc_controller", "controller", "command_rate_hz:=0.0", "'command_rate_hz' = 0.0"),
+    # a renamed parameter is refused, not ignored (ROS drops what nobody declares)
+    ("regolith_osc_controller", "controller", "control_rate_hz:=250.0",
+     "'control_rate_hz' = 250.0 is not allowed: controller's 'control_rate_hz' was renamed 'physics_rate_hz'"),
     ("regolith_osc_controller", "controller", "@/nowhere/controller.yaml", "--params-file /nowhere/controller.yaml"),
     ("regolith_policy", "policy", "pile_top:=high", "'pile_top' = 'high'"),
     ("regolith_bringup", "recorder", "output:=/proc/forbidden/bag", "'output' = '/proc/forbidden/bag'"),

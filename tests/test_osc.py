@@ -354,6 +354,10 @@ def test_config_coercion_and_errors():
         with pytest.raises(ConfigError):
             ControllerConfig.from_mapping(bad)
     assert default_config(mode="ik").mode == "ik"
+    # the 250 Hz rate was control_rate_hz (the policy's 50 Hz name): refused under it, naming the new one
+    with pytest.raises(ConfigError, match="'control_rate_hz' was renamed 'physics_rate_hz'"):
+        ControllerConfig.from_mapping({"control_rate_hz": 250.0})
+    assert ControllerConfig.from_mapping({"physics_rate_hz": 500}).dt == 1 / 500
 
 
 # --------------------------------------------------------------------------------- commands

@@ -87,6 +87,16 @@ def test_declare_config_declares_every_field_read_only_and_builds_the_config(nod
         P.declare_config(node_factory(), _Config, P.NodeRules("toy", {"rate_hz": P.positive}))
 
 
+def test_a_renamed_parameter_is_refused_naming_the_new_one(node_factory):
+    rules = dataclasses.replace(_RULES, renamed={"period_hz": "rate_hz"})
+    with pytest.raises(P.ParameterError, match="'period_hz' = 5.0 is not allowed: toy's 'period_hz' was "
+                                               "renamed 'rate_hz'"):
+        P.declare_config(node_factory(period_hz=5.0), _Config, rules)  # ROS alone would ignore it
+    with pytest.raises(P.ParameterError, match="renamed 'rate_hz'"):
+        rules.validate({"period_hz": 5.0})  # what the launcher checks a graph with
+    assert P.declare_config(node_factory(rate_hz=5.0), _Config, rules) == _Config(rate_hz=5.0)
+
+
 RUNNER = textwrap.dedent("""
     import sys, time
     from rclpy.node import Node

@@ -9,7 +9,7 @@ controller:
   ros__parameters:
     # --- control law ----------------------------------------------------------------------------
     mode: adaptive                # ik (6-D action) | osc-part (12-D) | adaptive (18-D); commands must match
-    control_rate_hz: 250.0
+    physics_rate_hz: 250.0        # joint states answered per second, one torque each (the simulator's)
     decoupling: full              # full | partial (3x3 translation/rotation blocks)
     add_gravity: false            # the real Franka and the simulator (robot_compensates_gravity) add g(q)
     compensate_coriolis: true

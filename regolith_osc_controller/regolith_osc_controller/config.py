@@ -24,6 +24,9 @@ DECOUPLINGS = ("full", "partial")
 # The simulator's lunar gravity (regolith_sim.arm.LUNAR_GRAVITY; not imported to keep MuJoCo out).
 LUNAR_GRAVITY = 1.625
 
+# Parameters renamed: old name -> new name (a value given under the old name is refused, naming the new).
+RENAMED = {"control_rate_hz": "physics_rate_hz"}  # 50 Hz is the policy's control_rate_hz
+
 _JOINT_RANGE_CENTER = tuple(float(x) for x in (panda.Q_MIN + panda.Q_MAX) / 2)
 
 
@@ -41,7 +44,8 @@ class ControllerConfig:
     # Action mode of the experiment: "ik" (6-D), "osc-part" (12-D) or "adaptive" (18-D). Commands of
     # another mode are rejected (switching the control law mid-run is not supported).
     mode: str = "adaptive"
-    control_rate_hz: float = 250.0
+    # The rate of the joint states it answers, one torque each (the simulator's physics_rate_hz).
+    physics_rate_hz: float = 250.0
     # "full": Lambda = (J M^-1 J^T)^-1; "partial": separate 3x3 translation and rotation blocks
     # (robosuite's default). (No "none": F = Kp e - Kd xdot with these gain ranges makes the light
     # wrist axes unstable at 250 Hz, and zeta would lose its meaning.)
@@ -156,7 +160,7 @@ class ControllerConfig:
     # ------------------------------------------------------------------------------ derived
     @property
     def dt(self) -> float:
-        return 1.0 / self.control_rate_hz
+        return 1.0 / self.physics_rate_hz
 
     # ------------------------------------------------------------------------------ checks
     def validate(self) -> None:
@@ -181,7 +185,7 @@ class ControllerConfig:
         need(self.decoupling in DECOUPLINGS, f"decoupling must be one of {DECOUPLINGS}, got {self.decoupling!r}")
         need(self.gain_mapping in GAIN_MAPPINGS, f"gain_mapping must be one of {GAIN_MAPPINGS}, got "
              f"{self.gain_mapping!r}")
-        positive = ("control_rate_hz", "translation_scale", "rotation_scale", "max_translation",
+        positive = ("physics_rate_hz", "translation_scale", "rotation_scale", "max_translation",
                     "max_rotation", "command_timeout", "singular_threshold", "ik_singular_threshold",
                     "ik_natural_frequency", "ik_damping_ratio", "tau_rate_max", "osc_part_damping_ratio",
                     "stiffness_scale", "damping_ratio_scale", "max_tcp_velocity", "max_tcp_angular_velocity",
@@ -225,6 +229,10 @@ class ControllerConfig:
         base = base or cls()
         hints = typing.get_type_hints(cls)
         names = {f.name for f in dataclasses.fields(cls)}
+        renamed = sorted(set(values) & set(RENAMED))
+        if renamed:
+            raise ConfigError("; ".join(f"controller parameter {old!r} was renamed {RENAMED[old]!r}: give it "
+                                        f"under that name" for old in renamed))
         unknown = sorted(set(values) - names)
         if unknown:
             raise ConfigError(f"unknown controller parameter(s) {unknown}; known: {sorted(names)}")

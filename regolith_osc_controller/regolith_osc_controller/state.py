@@ -52,7 +52,7 @@ class PoseHistory:
     @classmethod
     def for_config(cls, config) -> "PoseHistory":
         return cls(max(1, int(math.ceil((config.command_timeout + config.command_future_tolerance)
-                                        * config.control_rate_hz)) + 1))
+                                        * config.physics_rate_hz)) + 1))
 
     def __contains__(self, t_ns: int) -> bool:
         return t_ns in self._poses

@@ -111,7 +111,7 @@ class ExcavationEnv:
         # the graph's controller does: the same for every tool, so actions mean the same on each
         cfg = dataclasses.replace(
             self.config.controller.with_payload(tool.mass, tool.center_of_mass, tool.inertia),
-            control_rate_hz=self.config.sim.physics_rate_hz, mode=self.mode.label)
+            physics_rate_hz=self.config.sim.physics_rate_hz, mode=self.mode.label)
         self.controllers[env] = Controller(cfg)
         self._needs_reset[env] = False
         if self.renderer is not None:

@@ -242,6 +242,7 @@ class NodeRules:
     rules: Mapping[str, Callable]
     patterns: Mapping[str, Callable] = field(default_factory=dict)
     check: Callable[[dict], None] | None = None  # values given -> raises ParameterError
+    renamed: Mapping[str, str] = field(default_factory=dict)  # old name -> new: refused, naming the new one
 
     def rule(self, name: str):
         if name in self.rules:
@@ -258,6 +259,9 @@ class NodeRules:
 
     def value(self, name: str, value):
         """The value checked (and coerced) by its rule; ParameterError if it is not allowed or unknown."""
+        if name in self.renamed:
+            raise ParameterError(name, value, f"{self.node}'s {name!r} was renamed {self.renamed[name]!r}: give "
+                                              f"it under that name")
         rule = self.rule(name)
         if rule is None:
             known = self.known()
@@ -344,6 +348,13 @@ def declare_config(node, config_type, rules: NodeRules | None = None, *, default
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.exceptions import ParameterException
 
+    if rules is not None:
+        # ROS ignores a parameter nobody declares: a value under an old name is refused instead
+        # (rclpy has no public accessor for the overrides it was given)
+        overrides = getattr(node, "_parameter_overrides", {})
+        for old in rules.renamed:
+            if old in overrides:
+                rules.value(old, overrides[old].value)
     values = {}
     for name, default_value in config_values(default if default is not None else config_type()).items():
         if rules is not None and rules.rule(name) is None:

@@ -305,7 +305,7 @@ def _ready(node: ControllerNode) -> None:
     cfg = node.config
     node.get_logger().info(
         f"controller ready: mode {cfg.mode}, {cfg.decoupling} decoupling, add_gravity={cfg.add_gravity}, "
-        f"{cfg.control_rate_hz:.0f} Hz, command_timeout {cfg.command_timeout} s, joints {cfg.joint_names}")
+        f"{cfg.physics_rate_hz:.0f} Hz, command_timeout {cfg.command_timeout} s, joints {cfg.joint_names}")
 
 
 def _stop(node: ControllerNode, executor) -> None:

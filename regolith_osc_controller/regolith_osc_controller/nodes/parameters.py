@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 
 from regolith_contract.actions import ACTION_SCALE_FIELDS
-from regolith_osc_controller.config import ConfigError, ControllerConfig
+from regolith_osc_controller.config import RENAMED, ConfigError, ControllerConfig
 from regolith_ros.parameters import Disallowed, Flag, NodeRules, ParameterError, positive
 
 ACTION_MAP = ACTION_SCALE_FIELDS  # the contract's action scales: the policy declares them too
@@ -54,4 +54,4 @@ CONTROLLER = NodeRules("controller", {
     "command_rate_hz": positive,
     "command_wait_timeout": positive,
     "command_resend_period": positive,
-}, check=check_config)
+}, check=check_config, renamed=RENAMED)
