@@ -1,7 +1,7 @@
 """Operational space control with per-command stiffness and damping, and the differential-IK baseline.
 
 A pure object, no ROS: `Controller.set_command(...)` at the command rate (50 Hz) sets a target pose
-and gains, validated; `Controller.compute(q, qd, t)` at the control rate (250 Hz) returns 7 joint
+and gains, validated; `Controller.compute(q, qd, t)` at the physics rate (250 Hz) returns 7 joint
 torques, finite, within tau_max and within tau_rate_max * dt of the previous output.
 
 Control law (osc-part, adaptive), everything in the base frame with task rows [linear; angular]:

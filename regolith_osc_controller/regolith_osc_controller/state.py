@@ -42,7 +42,7 @@ class JointOrder:
 class PoseHistory:
     """Tool poses (p, R) of recent joint states by stamp (ns): a command's displacement applies to the
     pose at its stamp (the observation it answers) when known. As many as a command may be old
-    (command_timeout + command_future_tolerance at the control rate), plus one."""
+    (command_timeout + command_future_tolerance at physics_rate_hz), plus one."""
 
     def __init__(self, length: int):
         self.length = int(length)
