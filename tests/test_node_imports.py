@@ -24,6 +24,9 @@ MODULES = {  # module -> what it must not load (besides HEAVY)
     "regolith_osc_controller.osc": ("torch", "rclpy"),
     "regolith_osc_controller.config": ("torch", "rclpy", "pinocchio"),
     "regolith_policy.agents": ("torch", "rclpy"),
+    # the nodes' message translations: message types, no rclpy (tests/test_node_messages.py runs without DDS)
+    "regolith_policy.nodes.messages": ("torch", "rclpy"),
+    "regolith_osc_controller.nodes.messages": ("torch", "rclpy"),
     "regolith_ros.parameters": ("rclpy", "numpy"),  # the launcher checks a graph's parameters with it
 }
 

@@ -38,7 +38,7 @@ def check_config(values: dict, names=FIELDS) -> None:
 @dataclasses.dataclass(frozen=True)
 class ControllerNodeConfig:
     """The controller node's own parameters, besides every ControllerConfig field (config/controller.yaml
-    holds both; the node's docstring says what they do)."""
+    holds both; docs/interfaces.md says what they do)."""
 
     follow_tool_geometry: bool = True  # the payload from the latched tool/geometry
     command_lockstep: bool = False  # a control tick's joint state waits for its command
