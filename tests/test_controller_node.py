@@ -550,16 +550,18 @@ def test_node_checks_fixed_array_lengths(ros_env):
         for bad in (command(1_000_000_000, kp=(100.0,) * 5), command(1_000_000_000, zeta=(1.0,) * 7)):
             assert len(bad.stiffness) != 6 or len(bad.damping_ratio) != 6
             node._on_command(bad)
-        assert node.rejected_commands == 2 and node.controller.rejections["length"] == 2
+        assert node.session.rejected_commands == 2 and node.controller.rejections["length"] == 2
         node._on_command(command(1_000_000_000))
-        assert node.accepted_commands == 1
+        assert node.session.accepted_commands == 1
         for t, msg in enumerate([joint_state(0, [0.0] * 3, names=panda.JOINT_NAMES[:3]),
                                  joint_state(0, [math.nan] * 7), JointState()], start=2):
             ns_to_stamp(msg.header.stamp, t * 1_000_000_000)
             node._on_joint_state(msg)
             assert stamp_ns(published[-1].header.stamp) == t * 1_000_000_000
             assert_safe(published[-1], published[-2])
-        assert node.bad_states == 3
+        assert node.session.bad_states == 3
+        for level in ("info", "warn", "error", "info"):  # rclpy refuses a call site whose severity changes
+            node._log(level, f"a {level} message", key=None if level == "error" else "throttled")
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)

@@ -22,6 +22,7 @@ MODULES = {  # module -> what it must not load (besides HEAVY)
     "regolith_osc_controller.nodes.controller": ("torch",),
     "regolith_osc_controller.nodes.parameters": ("torch", "rclpy", "pinocchio"),
     "regolith_osc_controller.osc": ("torch", "rclpy"),
+    "regolith_osc_controller.session": ("torch", "rclpy"),
     "regolith_osc_controller.config": ("torch", "rclpy", "pinocchio"),
     "regolith_policy.agents": ("torch", "rclpy"),
     # the nodes' message translations: message types, no rclpy (tests/test_node_messages.py runs without DDS)
