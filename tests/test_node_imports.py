@@ -25,6 +25,7 @@ MODULES = {  # module -> what it must not load (besides HEAVY)
     "regolith_osc_controller.session": ("torch", "rclpy"),
     "regolith_osc_controller.config": ("torch", "rclpy", "pinocchio"),
     "regolith_policy.agents": ("torch", "rclpy"),
+    "regolith_policy.acting": ("torch", "rclpy"),
     # the nodes' message translations: message types, no rclpy (tests/test_node_messages.py runs without DDS)
     "regolith_policy.nodes.messages": ("torch", "rclpy"),
     "regolith_osc_controller.nodes.messages": ("torch", "rclpy"),

@@ -10,12 +10,12 @@ from geometry_msgs.msg import Point
 from sensor_msgs.msg import Image, JointState
 
 from regolith_contract import panda
-from regolith_contract.actions import DEFAULT_SCALES
 from regolith_contract.rotations import quaternion_matrix, rotvec_to_quaternion
 from regolith_msgs.msg import OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.nodes import messages as cm
 from regolith_osc_controller.osc import CommandError, Status
+from regolith_policy.acting import Target
 from regolith_policy.nodes import messages as pm
 
 STAMP = Time(sec=3, nanosec=20_000_000)
@@ -88,14 +88,13 @@ def test_joint_index_and_observation():
     with pytest.raises(ValueError):
         joints(state(panda.JOINT_NAMES[:6]))
     pose = cm.pose_message(STAMP, "panda_link0", np.array([0.4, 0.1, 0.2]), R)
-    tool = {"mouth_direction": np.array([0.0, 1.0, 0.0]), "tool_center_point": None, "tool_vertices": None}
-    obs = pm.observation(joints, state(), pose, 3_020_000_000, 3_000_000_000, True, tool)
-    assert obs.time == pytest.approx(0.02) and obs.is_first and obs.stamp_ns == 3_020_000_000
-    assert obs.tcp.tolist() == [0.4, 0.1, 0.2] and obs.mouth_direction.tolist() == [0.0, 1.0, 0.0]
+    seen = pm.reading(joints, state(), pose)
+    assert seen.q.tolist() == list(range(7)) and seen.tcp.tolist() == [0.4, 0.1, 0.2]
+    assert np.allclose(seen.rotation, R, atol=1e-12)
     bad = state()
     bad.position = [np.nan] + list(bad.position[1:])
     with pytest.raises(ValueError, match="non-finite observation"):
-        pm.observation(joints, bad, pose, 0, 0, False, tool)
+        pm.reading(joints, bad, pose)
 
 
 def test_tool_description_keeps_a_good_mouth_and_drops_a_bad_shape():
@@ -126,16 +125,11 @@ def test_depth_image_decodes_32fc1_and_refuses_the_rest():
             pm.depth_image(bad)
 
 
-def test_osc_command_and_the_hold_target():
-    msg = pm.osc_command(STAMP, "panda_link0", OscCommand.MODE_IK, [0.01, 0.0, 0.0], (0.0, 0.0, 0.0, 1.0))
-    assert msg.mode == OscCommand.MODE_IK and msg.header.frame_id == "panda_link0"
+def test_osc_command_carries_the_target():
+    target = Target(np.array([0.01, 0.0, 0.0]), (0.0, 0.0, 0.0, 1.0), None, None, None)
+    msg = pm.osc_command(STAMP, "panda_link0", OscCommand.MODE_IK, target)
+    assert msg.mode == OscCommand.MODE_IK and msg.header.frame_id == "panda_link0" and msg.header.stamp == STAMP
     assert len(msg.action) == 0 and cm.command_target(msg, "panda_link0")["displacement"][0] == (0.01, 0.0, 0.0)
-    held = (np.array([0.5, 0.0, 0.0]), np.eye(3))
-    translation, xyzw, kp, zeta = pm.hold_target(held, (np.array([0.5, 0.0, 1.0]), R), DEFAULT_SCALES)
-    hold = ControllerConfig()
-    # back toward the held pose, within the controller's displacement limit, with its hold gains
-    assert np.allclose(translation, [0.0, 0.0, -0.9 * hold.max_translation])
-    assert np.allclose(quaternion_matrix(xyzw) @ R, np.eye(3), atol=1e-9)
-    assert list(kp) == list(hold.hold_stiffness) and list(zeta) == list(hold.hold_damping_ratio)
-    near, _, _, _ = pm.hold_target(held, (np.array([0.49, 0.0, 0.0]), np.eye(3)), DEFAULT_SCALES)
-    assert np.allclose(near, [0.01, 0.0, 0.0])
+    full = pm.osc_command(STAMP, "", OscCommand.MODE_ADAPTIVE, target._replace(
+        stiffness=[100.0] * 6, damping_ratio=[1.0] * 6, action=np.linspace(-1, 1, 18)))
+    assert list(full.stiffness) == [100.0] * 6 and list(full.action) == list(np.linspace(-1, 1, 18))

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -95,6 +96,26 @@ def test_a_renamed_parameter_is_refused_naming_the_new_one(node_factory):
     with pytest.raises(P.ParameterError, match="renamed 'rate_hz'"):
         rules.validate({"period_hz": 5.0})  # what the launcher checks a graph with
     assert P.declare_config(node_factory(rate_hz=5.0), _Config, rules) == _Config(rate_hz=5.0)
+
+
+def test_node_log_throttles_per_key_and_gives_each_severity_its_own_call_site():
+    from regolith_ros.logs import NodeLog
+    seen, now = [], [0.0]
+    logger = types.SimpleNamespace(**{level: (lambda text, level=level: seen.append((level, text)))
+                                      for level in ("info", "warn", "error")})
+    log = NodeLog(logger, 1.0, clock=lambda: now[0])
+    log("warn", "a", "k")
+    log("warn", "b", "k")  # within a second of "a": dropped
+    log("info", "c", "other")
+    log("error", "d")  # no key: never throttled
+    now[0] = 1.5
+    log("warn", "e", "k")
+    assert seen == [("warn", "a"), ("info", "c"), ("error", "d"), ("warn", "e")]
+    with pytest.raises(ValueError, match="unknown log level"):
+        log("debug", "f")
+    real = NodeLog(rclpy.logging.get_logger("node_log_test"))
+    for level in ("info", "warn", "error", "info"):  # rclpy raises for one call site whose severity changes
+        real(level, f"a {level} message")
 
 
 RUNNER = textwrap.dedent("""

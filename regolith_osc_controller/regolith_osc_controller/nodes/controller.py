@@ -26,6 +26,7 @@ from regolith_osc_controller.nodes.messages import command_target, effort_messag
 from regolith_osc_controller.nodes.parameters import CONTROLLER, ControllerNodeConfig
 from regolith_osc_controller.osc import Status
 from regolith_osc_controller.session import CommandIn, ControllerSession, StateIn
+from regolith_ros.logs import NodeLog
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
@@ -40,7 +41,7 @@ class ControllerNode(Node):
         config = declare_config(self, ControllerConfig, CONTROLLER)  # read-only, checked
         self.node_config = nc = declare_config(self, ControllerNodeConfig, CONTROLLER)
         self.joint_names = list(config.joint_names)
-        self._logged: dict[str, float] = {}  # throttled log messages: key -> when last logged (monotonic s)
+        self._log = NodeLog(self.get_logger(), LOG_THROTTLE_S)
         self.session = ControllerSession(config, nc, self._send_effort, self._send_pose, self._log)
         self.effort_pub = self.create_publisher(JointEffortCommand, "joint_effort_command", STATE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "ee_pose", STATE_QOS)
@@ -85,22 +86,6 @@ class ControllerNode(Node):
 
     def _send_pose(self, stamp, p, R) -> None:
         self.pose_pub.publish(pose_message(stamp, self.config.base_frame, p, R))
-
-    def _log(self, level: str, text: str, key: str | None = None) -> None:
-        """Throttled per key as rclpy throttles per call site (which are here one per severity: rclpy
-        refuses a call site whose severity changes)."""
-        if key is not None:
-            now = time.monotonic()
-            if key in self._logged and now - self._logged[key] < LOG_THROTTLE_S:
-                return
-            self._logged[key] = now
-        logger = self.get_logger()
-        if level == "info":
-            logger.info(text)
-        elif level == "warn":
-            logger.warn(text)
-        else:
-            logger.error(text)
 
     def publish_stop(self) -> None:
         """Zero torque (g(q) when add_gravity), answering the latest joint state's stamp."""

@@ -4,13 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from regolith_contract.actions import ActionScales
-from regolith_contract.rotations import matrix_quaternion, quaternion_matrix
+from regolith_contract.rotations import quaternion_matrix
 from regolith_msgs.msg import OscCommand
-from regolith_osc_controller.config import ControllerConfig
-from regolith_policy.interface import AgentObservation
-
-HOLD = ControllerConfig()  # the controller's hold gains and displacement limit, for a held tick
+from regolith_policy.acting import Reading, Target
 
 
 def pose_arrays(pose) -> tuple[np.ndarray, np.ndarray]:
@@ -38,18 +34,13 @@ class JointIndex:
         return q, qd, tau
 
 
-def observation(joints: JointIndex, state, pose, t_ns: int, start_ns: int, is_first: bool, tool: dict
-                ) -> AgentObservation:
-    """The agent's observation of a tick's joint state and ee_pose (tool: tool_description's);
-    ValueError if it is not finite."""
+def reading(joints: JointIndex, state, pose) -> Reading:
+    """A tick's joint state and ee_pose as the agent reads them; ValueError if not finite."""
     q, qd, tau = joints(state)
     tcp, R = pose_arrays(pose)
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tcp)) and np.all(np.isfinite(R))):
         raise ValueError("non-finite observation")
-    return AgentObservation(time=(t_ns - start_ns) * 1e-9, q=q, qd=qd, tau=tau, tcp=tcp, rotation=R,
-                            mouth_direction=tool["mouth_direction"], is_first=is_first,
-                            tool_center_point=tool["tool_center_point"], tool_vertices=tool["tool_vertices"],
-                            stamp_ns=t_ns)
+    return Reading(q, qd, tau, tcp, R)
 
 
 def tool_description(msg, mouth_before: np.ndarray) -> tuple[dict, bool]:
@@ -76,32 +67,19 @@ def depth_image(msg) -> np.ndarray:
     return np.frombuffer(bytes(msg.data), dtype=dtype).reshape(msg.height, msg.width)
 
 
-def osc_command(stamp, frame: str, mode: int, translation, xyzw, stiffness=None, damping_ratio=None,
-                action=None) -> OscCommand:
+def osc_command(stamp, frame: str, mode: int, target: Target) -> OscCommand:
     """An OscCommand; stiffness, damping ratio and action left empty where None."""
     msg = OscCommand()
     msg.header.stamp = stamp
     msg.header.frame_id = frame
     msg.mode = int(mode)
     tr, rot = msg.displacement.translation, msg.displacement.rotation
-    tr.x, tr.y, tr.z = (float(v) for v in translation)
-    rot.x, rot.y, rot.z, rot.w = (float(v) for v in xyzw)
-    if stiffness is not None:
-        msg.stiffness = [float(v) for v in stiffness]
-    if damping_ratio is not None:
-        msg.damping_ratio = [float(v) for v in damping_ratio]
-    if action is not None:
-        msg.action = [float(v) for v in action]
+    tr.x, tr.y, tr.z = (float(v) for v in target.translation)
+    rot.x, rot.y, rot.z, rot.w = (float(v) for v in target.xyzw)
+    if target.stiffness is not None:
+        msg.stiffness = [float(v) for v in target.stiffness]
+    if target.damping_ratio is not None:
+        msg.damping_ratio = [float(v) for v in target.damping_ratio]
+    if target.action is not None:
+        msg.action = [float(v) for v in target.action]
     return msg
-
-
-def hold_target(held: tuple[np.ndarray, np.ndarray], now: tuple[np.ndarray, np.ndarray], scales: ActionScales
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(translation, xyzw, stiffness, damping ratio) of a command back to the held pose (tcp, R) from the
-    pose now: the controller's hold gains within the scales' ranges, the displacement within 0.9 of
-    the controller's max_translation."""
-    (tcp0, R0), (tcp, R) = held, now
-    back = tcp0 - tcp
-    back *= min(1.0, 0.9 * HOLD.max_translation / max(float(np.linalg.norm(back)), 1e-12))
-    return (back, matrix_quaternion(R0 @ R.T), np.clip(HOLD.hold_stiffness, scales.kp_min, scales.kp_max),
-            np.clip(HOLD.hold_damping_ratio, scales.zeta_min, scales.zeta_max))

@@ -5,9 +5,10 @@ state it answers, the normalized action attached.
 
 Which messages make a tick's observation is StampMatcher's (regolith_policy.matching: exact_ticks for
 the lockstep simulator, the first state at or after a tick on hardware); a repeated ee_pose gets the
-command already sent. The protocol is docs/interfaces.md's, the messages regolith_policy.nodes.messages',
-the parameters config/policy.yaml's (PolicyNodeConfig). A non-finite action is never published: the
-tick holds the tool's pose instead (logged once). Latency is logged every 10 s and at shutdown.
+command already sent. The agent acts through regolith_policy.acting.Acting (the episode's first
+observation; a non-finite action never published, the tick holding the tool's pose instead). The
+protocol is docs/interfaces.md's, the messages regolith_policy.nodes.messages', the parameters
+config/policy.yaml's (PolicyNodeConfig). Latency is logged every 10 s and at shutdown.
 """
 
 from __future__ import annotations
@@ -22,16 +23,16 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
-from regolith_contract.actions import ACTION_DIM, ACTION_SCALE_FIELDS, action_to_command, parse_mode
+from regolith_contract.actions import ACTION_DIM, ACTION_SCALE_FIELDS, parse_mode
 from regolith_contract.observation import depth_observation
-from regolith_contract.rotations import rotvec_to_quaternion
 from regolith_msgs.msg import OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
-from regolith_policy.agents import CheckpointError, NonFiniteAction, finite_action, make_agent
+from regolith_policy.acting import Acting
+from regolith_policy.agents import CheckpointError, make_agent
 from regolith_policy.matching import StampMatcher
-from regolith_policy.nodes.messages import (JointIndex, depth_image, hold_target, observation, osc_command,
-                                            pose_arrays, tool_description)
+from regolith_policy.nodes.messages import JointIndex, depth_image, osc_command, reading, tool_description
 from regolith_policy.nodes.parameters import POLICY, PolicyNodeConfig
+from regolith_ros.logs import NodeLog
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
@@ -77,12 +78,9 @@ class PolicyNode(Node):
 
         self._joints = JointIndex(cfg.joint_names)
         self._tool = {"mouth_direction": np.array([1.0, 0.0, 0.0]), "tool_center_point": None, "tool_vertices": None}
-        self._episode_start_ns: int | None = None
-        self._first = True
+        self.acting = Acting(self.agent, self.mode, self.controller_config, NodeLog(self.get_logger()))
         self.latencies = collections.deque(maxlen=5000)
-        self.actions = self.skipped = self.resent = self.rejected_images = 0
-        self.refused = 0  # non-finite actions, held instead
-        self._refusing: tuple | None = None  # since when (stamp ns), the pose held, refusals before
+        self.resent = self.rejected_images = 0
         self.create_timer(10.0, self._report)
 
     # ------------------------------------------------------------------------------ inputs
@@ -90,11 +88,8 @@ class PolicyNode(Node):
         self._tool, ok = tool_description(msg, self._tool["mouth_direction"])
         if not ok:
             self.get_logger().error("tool geometry with non-finite values: the agent ignores its shape")
-        self._episode_start_ns = stamp_to_ns(msg.header.stamp)
         self.matcher.new_episode()
-        self._refusing = None  # (a hold of the last episode's pose means nothing in this one)
-        self.agent.reset()
-        self._first = True
+        self.acting.new_episode(stamp_to_ns(msg.header.stamp))
         self.get_logger().info(f"new episode (tool {msg.name!r}): agent reset")
 
     def _on_state(self, msg: JointState) -> None:
@@ -130,56 +125,25 @@ class PolicyNode(Node):
             return  # waits for the rest of the tick's inputs
         state, pose, depth = matched
         try:
-            start = self._episode_start_ns if self._episode_start_ns is not None else t
-            first = self._first and t >= start  # a late state of the previous episode does not start this one
-            obs = observation(self._joints, state, pose, t, start, first, self._tool)
-            self._first = self._first and not first
-            obs.depth = depth
-            action = finite_action(self.agent.act(obs), self.action_dim)
-            command = action_to_command(action, self.controller_config, self.mode)
-        except NonFiniteAction as err:
-            self._hold(t, state, pose, err)
+            seen = reading(self._joints, state, pose)
+        except ValueError as err:
+            seen = err  # no action this tick (the core logs why)
+        target = self.acting.act(t, seen, depth, self._tool)
+        if target is None:
             return
-        except (ValueError, KeyError) as err:
-            self.skipped += 1
-            self.get_logger().warn(f"no action at t={t * 1e-9:.3f} s: {err}", throttle_duration_sec=1.0)
-            return
-        if self._refusing is not None:
-            since, _, before = self._refusing
-            self.get_logger().info(f"the agent acts again at t={t * 1e-9:.3f} s, after {self.refused - before} "
-                                   f"non-finite actions held since t={since * 1e-9:.3f} s")
-            self._refusing = None
-        self.actions += 1
-        self._send(t, osc_command(state.header.stamp, self.base_frame, self.mode, command.translation,
-                                  rotvec_to_quaternion(command.rotation), command.stiffness, command.damping_ratio,
-                                  action))
-        self.latencies.append(time.perf_counter() - started)
-
-    def _hold(self, t: int, state: JointState, pose: PoseStamped, err: NonFiniteAction) -> None:
-        """The tick answered with a hold of the pose of the first non-finite tick (no action attached: no
-        policy made it), until the agent acts finitely again; not silence, which the lockstep
-        controller would wait command_wait_timeout for."""
-        now = pose_arrays(pose)
-        if self._refusing is None:
-            self._refusing = (t, now, self.refused)
-            self.get_logger().error(f"refusing the agent's action at t={t * 1e-9:.3f} s: {err}; not published, "
-                                    f"holding the tool's pose of t={t * 1e-9:.3f} s until it acts finitely again")
-        self.refused += 1
-        translation, xyzw, stiffness, zeta = hold_target(self._refusing[1], now, self.controller_config)
-        self._send(t, osc_command(state.header.stamp, self.base_frame, self.mode, translation, xyzw, stiffness, zeta))
-
-    def _send(self, t: int, msg: OscCommand) -> None:
-        """Publish the command answering the tick at t (and keep it for a repeated ee_pose)."""
+        msg = osc_command(state.header.stamp, self.base_frame, self.mode, target)
         self.command_pub.publish(msg)
-        self.matcher.sent(t, msg)
+        self.matcher.sent(t, msg)  # for a repeated ee_pose
+        if target.action is not None:
+            self.latencies.append(time.perf_counter() - started)
 
     def _report(self, final: bool = False) -> None:
         """Counts and latency: every 10 s while acting, and always at shutdown (final)."""
         if not (self.latencies or final):
             return
         images = f", {self.rejected_images} depth images rejected" if self.depth_keys else ""
-        text = f"{self.actions} actions ({self.skipped} skipped, {self.resent} resent, {self.refused} non-finite " \
-               f"held{images})"
+        a = self.acting
+        text = f"{a.actions} actions ({a.skipped} skipped, {self.resent} resent, {a.refused} non-finite held{images})"
         if self.latencies:
             lat = np.array(self.latencies) * 1e3
             text += f"; latency median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms"
