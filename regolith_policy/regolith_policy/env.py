@@ -24,6 +24,7 @@ from regolith_osc_controller.actions import ACTION_DIM, parse_mode
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.osc import Controller
 from regolith_sim import panda
+from regolith_sim.loop import ControlLoop
 from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
 from regolith_sim.render.renderer import RendererConfig
 from regolith_sim.simulation import SimConfig
@@ -74,6 +75,7 @@ class ExcavationEnv:
             raise ValueError(f"controller tcp_offset {config.controller.tcp_offset} is not the observed tool point "
                              f"{panda.TOOL_POINT.tolist()}")
         self.task = ExcavationTask(config.task, config.sim, progress=progress)
+        self.loop = ControlLoop(self.task)
         self.num_envs = self.task.num_envs
         self.controllers: list[Controller] = [None] * self.num_envs
         self._episode_counts = np.zeros(self.num_envs, dtype=np.int64)
@@ -160,26 +162,26 @@ class ExcavationEnv:
         firsts = self._needs_reset.copy()
         for env in np.flatnonzero(firsts):
             self._reset_env(env)
-        sim = self.task.sim
-        for k in range(self.task.physics_per_control):
-            self.task.before_physics_step()
-            sim.step_particles()  # queued on a GPU: the host work below runs while it does
-            if k == 0:
+        sim, loop = self.task.sim, self.loop
+        stepped = np.flatnonzero(~firsts).tolist()  # a fresh episode's first step has no reward yet
+        done = None
+        while done is None:
+            loop.begin_physics_step()  # queued on a GPU: the host work below runs while it does
+            if loop.at_control_tick:
                 for env, ctl in enumerate(self.controllers):
                     if not firsts[env]:
                         arm = sim.arms[env]
                         ctl.compute(arm.q, arm.qd, arm.time)  # the pose the action is relative to
                         ctl.set_action(np.clip(actions[env], -1.0, 1.0), stamp=arm.time)
             tau = np.stack([ctl.compute(arm.q, arm.qd, arm.time) for ctl, arm in zip(self.controllers, sim.arms)])
-            sim.step_arms(tau)
+            done = loop.end_physics_step(tau, stepped, actions[stepped])
         rewards = np.zeros(self.num_envs)
         lasts = np.zeros(self.num_envs, dtype=bool)
-        stepped = np.flatnonzero(~firsts).tolist()
         terms = [{} for _ in range(self.num_envs)]
-        for env, t in zip(stepped, self.task.after_control_steps(stepped, actions[stepped])):
+        for env, t, truncated in zip(done.envs, done.terms, done.truncated):
             terms[env] = t
             rewards[env] = sum(t.values())
-            if self.task.truncated(env):
+            if truncated:
                 lasts[env] = True
                 self._needs_reset[env] = True
                 self.infos[env] = dict(self.infos[env], **self.task.metrics(env))

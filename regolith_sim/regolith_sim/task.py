@@ -59,6 +59,7 @@ import numpy as np
 
 from regolith_sim import panda
 from regolith_sim.granular import TerrainGrid, ToolGeometry
+from regolith_sim.loop import physics_per_control
 from regolith_sim.pile import PileConfig, cache_dir, settled_pile
 from regolith_sim.procedural import (TRAINING_SEEDS, Terrain, Tool, flat_terrain, terrain_from_seed, tool_by_name,
                                      tool_from_seed)
@@ -306,9 +307,7 @@ class ExcavationTask:
         self.config = config
         self.sim_config = sim_config
         self.progress = progress
-        self.physics_per_control = int(round(sim_config.physics_rate_hz / config.control_rate_hz))
-        if abs(self.physics_per_control * config.control_rate_hz - sim_config.physics_rate_hz) > 1e-9:
-            raise ValueError("the physics rate must be a multiple of the control rate")
+        self.physics_per_control = physics_per_control(sim_config.physics_rate_hz, config.control_rate_hz)
         self.dt_control = 1.0 / config.control_rate_hz
         self._terrains: dict = {}
         self._piles: dict = {}

@@ -49,6 +49,7 @@ from regolith_msgs.srv import ResetEpisode
 from regolith_sim import panda
 from regolith_sim.effort_watchdog import EffortWatchdog, Transition
 from regolith_sim.granular import GranularConfig
+from regolith_sim.loop import ControlLoop, EpisodeClock, Every
 from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
 from regolith_sim.nodes.parameters import SIMULATOR, declare, init
 from regolith_sim.simulation import SimConfig
@@ -112,6 +113,8 @@ class SimulatorNode(Node):
             sim_config.arm, robot_compensates_gravity=bool(p("robot_compensates_gravity", True))))
         self.task = ExcavationTask(task_config, sim_config,
                                    progress=lambda s: self.get_logger().info(s, throttle_duration_sec=2.0))
+        self.loop = ControlLoop(self.task)
+        self.clock = EpisodeClock(round(1e9 * self.task.dt_control))
 
         self.clock_pub = self.create_publisher(Clock, "/clock", STATE_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
@@ -137,7 +140,6 @@ class SimulatorNode(Node):
         # effort command of the old episode gives up.
         self._sim_lock = threading.RLock()
         self._generation = 0
-        self.time_offset_ns = 0
         self.episode_info: dict = {}
         self.finished_episodes: list[dict] = []
         self.missed_commands = 0
@@ -198,20 +200,17 @@ class SimulatorNode(Node):
 
     # ------------------------------------------------------------------------------ episodes
     def now_ns(self) -> int:
-        return self.time_offset_ns + round(self.task.sim.arms[0].time * 1e9)
+        return self.clock.now_ns(self.task.sim.arms[0].time)
 
     def start_episode(self, seed: int, tool: str, terrain: str) -> dict:
-        end_ns = self.now_ns() if self.episode_info else 0
+        end_ns = self.now_ns() if self.episode_info else None
         info = self.task.reset(0, seed=seed, tool=tool, terrain=terrain)
-        # the next episode starts on the first control tick after the last one's end (a reset may come
-        # mid-step), so its control ticks stay on multiples of the control period, where the policy
-        # and the controller act
-        period = round(1e9 * self.task.dt_control)
-        start_ns = (end_ns // period + 1) * period if self.episode_info else 0
-        self.time_offset_ns = start_ns - round(self.task.sim.arms[0].time * 1e9)
+        # on the first control tick after the last one's end (a reset may come mid-step)
+        self.clock.start(end_ns, self.task.sim.arms[0].time)
+        self.loop.restart()
         self.episode_info = info
         self._episode_start_ns = self.now_ns()
-        self._next_metrics = 0.0
+        self._metrics_due = Every(self.metrics_period)
         with self._lock:
             self._answers.clear()
             self._actions.clear()
@@ -219,7 +218,6 @@ class SimulatorNode(Node):
             self.watchdog.reset(self._episode_start_ns * 1e-9)
             self._lock.notify_all()
         self._control_start_ns = self.now_ns()
-        self._physics_in_control = 0
         stamp = ns_to_stamp(self.now_ns())
         ep = self.task.episodes[0]
         terrain_grid = self.task.sim.granular.terrains[0]
@@ -229,7 +227,7 @@ class SimulatorNode(Node):
         # the new pile at the episode's first state, so that no camera shows the old one (clouds then
         # follow every cloud period of episode time, on control ticks when the period is a multiple)
         self.publish_cloud(stamp)
-        self._next_cloud = self.cloud_period
+        self._cloud_due = Every(self.cloud_period, first=self.cloud_period)
         self.publish_status(stamp)
         # Lockstep determinism needs the controller to mount this tool before it answers the first
         # state: wait until every matched reader has the geometry, then give callbacks a moment.
@@ -396,7 +394,7 @@ class SimulatorNode(Node):
 
     def run(self, stop: threading.Event) -> None:
         self._stop = stop
-        task, sim = self.task, self.task.sim
+        sim = self.task.sim
         if self.mode == "lockstep":
             self._wait_for_controller(stop)
         self._started_up.set()
@@ -411,8 +409,7 @@ class SimulatorNode(Node):
                 t_ns = self.publish_state()
                 # the particles' half of the step needs no torques: it runs while the controller
                 # answers this state (Warp's kernels release the GIL), hiding the round trip
-                task.before_physics_step()
-                sim.step_particles()
+                self.loop.begin_physics_step()
             tau = self._command_for(t_ns, generation)
             with self._sim_lock:
                 if tau is None or generation != self._generation:
@@ -430,46 +427,27 @@ class SimulatorNode(Node):
 
     def _step(self, tau: np.ndarray) -> str:
         """One physics step and everything due after it; 'done' when the last episode has ended."""
-        task, sim = self.task, self.task.sim
-        sim.step_arms(tau[None])  # after step_particles (see run)
+        action = self._action_of_tick() if self.loop.phase == self.loop.physics_per_control - 1 else None
+        control = self.loop.end_physics_step(tau[None], [0], [action])  # after begin_physics_step (see run)
         self.steps += 1
-        self._physics_in_control += 1
         stamp = ns_to_stamp(self.now_ns())
         self.publish_wrench(stamp)
         episode_t = (self.now_ns() - self._episode_start_ns) * 1e-9
-        if self._physics_in_control == task.physics_per_control:
-            with self._lock:
-                if self.mode == "lockstep" and self.wait_for_policy:
-                    # The controller applied this tick's command long ago, but the simulator's own
-                    # copy (for the action-rate term) can lag under load; without it the reward
-                    # would differ between two lockstep runs (seen in a clean CI run).
-                    tick, deadline = self._control_start_ns, time.monotonic() + self.command_timeout
-                    while tick not in self._actions and rclpy.ok() and not self._stop.is_set() \
-                            and time.monotonic() < deadline:
-                        self._lock.wait(0.1)
-                    if tick not in self._actions and rclpy.ok() and not self._stop.is_set():
-                        self.get_logger().warn(f"no osc_command for t={tick * 1e-9:.3f} s within "
-                                               f"{self.command_timeout} s: no action-rate term for it",
-                                               throttle_duration_sec=2.0)
-                action = self._actions.pop(self._control_start_ns, None)
-            sampled = task.episodes[0].metrics.sample_due()  # this step reads the particles (2 s cache)
-            terms = task.after_control_step(0, action)
+        if control is not None:
+            terms = control.terms[0]
             reward = RewardTerms(names=list(REWARD_TERMS), values=[terms[n] for n in REWARD_TERMS],
                                  total=float(sum(terms.values())), episode_id=self.episode_info["episode_id"])
             reward.header.stamp = stamp
             self.reward_pub.publish(reward)
-            self._physics_in_control = 0
             self._control_start_ns = self.now_ns()
-        else:
-            sampled = False
-        if episode_t >= self._next_cloud - 1e-9:
+        sampled, truncated = (control.sampled[0], control.truncated[0]) if control is not None else (False, False)
+        if self._cloud_due.due(episode_t):
             self.publish_cloud(stamp)
-            self._next_cloud += self.cloud_period
         # the states the metrics read go into the cloud too, whatever its rate: the cache refreshes and
         # the episode's end, so that a recording gives the same metrics (regolith_bringup.metrics)
-        if (sampled or task.truncated(0)) and self._cloud_stamp_ns != stamp_to_ns(stamp):
+        if (sampled or truncated) and self._cloud_stamp_ns != stamp_to_ns(stamp):
             self.publish_cloud(stamp)
-        if task.truncated(0):
+        if truncated:
             metrics = self.publish_metrics(stamp, done=True)
             self.finished_episodes.append(dict(self.episode_info, **metrics))
             self.get_logger().info(
@@ -479,12 +457,27 @@ class SimulatorNode(Node):
             if self.episodes_to_run and len(self.finished_episodes) >= self.episodes_to_run:
                 return "done"
             self.start_episode(self._auto_seed(), self.tool_spec, self.terrain_spec)
-        elif episode_t >= self._next_metrics - 1e-9:
+        elif self._metrics_due.due(episode_t):
             self.publish_metrics(stamp)
             self.publish_status(stamp)
-            self._next_metrics += self.metrics_period
         return "running"
 
+    def _action_of_tick(self) -> np.ndarray | None:
+        """The action of the control step now ending (its osc_command's), for the action-rate term."""
+        with self._lock:
+            if self.mode == "lockstep" and self.wait_for_policy:
+                # The controller applied this tick's command long ago, but the simulator's own
+                # copy (for the action-rate term) can lag under load; without it the reward
+                # would differ between two lockstep runs (seen in a clean CI run).
+                tick, deadline = self._control_start_ns, time.monotonic() + self.command_timeout
+                while tick not in self._actions and rclpy.ok() and not self._stop.is_set() \
+                        and time.monotonic() < deadline:
+                    self._lock.wait(0.1)
+                if tick not in self._actions and rclpy.ok() and not self._stop.is_set():
+                    self.get_logger().warn(f"no osc_command for t={tick * 1e-9:.3f} s within "
+                                           f"{self.command_timeout} s: no action-rate term for it",
+                                           throttle_duration_sec=2.0)
+            return self._actions.pop(self._control_start_ns, None)
 
 def main(args=None):
     # Own signal handling, as the controller's and the policy's: rclpy's default handler shuts the
