@@ -37,8 +37,8 @@ class RecordingTask:
     def before_physics_step(self):
         self.calls.append("gravity")
 
-    def after_control_steps(self, envs, actions):
-        self.calls.append(("control", list(envs), [None if a is None else list(a) for a in actions]))
+    def after_control_steps(self, envs):
+        self.calls.append(("control", list(envs)))
         self.control_steps += 1
         return [{"env": float(e)} for e in envs]
 
@@ -61,12 +61,12 @@ def test_a_control_step_is_its_physics_steps_then_the_tasks_control_step():
     for k in range(10):
         ticks.append(loop.at_control_tick)
         loop.begin_physics_step()
-        results.append(loop.end_physics_step(np.full((2, 7), k), [1], [[0.5]]))
+        results.append(loop.end_physics_step(np.full((2, 7), k), [1]))
     assert ticks == [True, False, False, False, False] * 2
     assert [r is None for r in results] == [True] * 4 + [False] + [True] * 4 + [False]
     # each physics step: gravity, then the particles' half, then the arms' with the caller's torques
     assert task.calls[:3] == ["gravity", "particles", ("arms", np.full((2, 7), 0).tolist())]
-    assert task.calls[15] == ("control", [1], [[0.5]])  # after the fifth arm step, not before
+    assert task.calls[15] == ("control", [1])  # after the fifth arm step, not before
     first, second = results[4], results[9]
     assert first.envs == [1] and first.terms == [{"env": 1.0}]
     assert first.sampled == [True] and second.sampled == [False]  # read before the control step counts
@@ -78,14 +78,14 @@ def test_the_episode_ends_at_a_control_steps_end_and_restart_starts_a_control_st
     loop = ControlLoop(task)
     for _ in range(3):  # a reset mid control step (the simulator node's reset service)
         loop.begin_physics_step()
-        assert loop.end_physics_step(np.zeros((1, 7)), [0], [None]) is None
+        assert loop.end_physics_step(np.zeros((1, 7)), [0]) is None
     loop.restart()
     assert loop.at_control_tick
     for _ in range(4):
         loop.begin_physics_step()
-        assert loop.end_physics_step(np.zeros((1, 7)), [0], [None]) is None
+        assert loop.end_physics_step(np.zeros((1, 7)), [0]) is None
     loop.begin_physics_step()
-    done = loop.end_physics_step(np.zeros((1, 7)), [0], [None])
+    done = loop.end_physics_step(np.zeros((1, 7)), [0])
     assert done.truncated == [True] and loop.at_control_tick
 
 

@@ -26,9 +26,17 @@ runs = []
 for run in range(2):  # the same seed and actions twice: lockstep makes them the same episode
     obs, info = env.reset(seed=3)
     rec = {"first": obs["proprio"][0].tolist(), "is_first": info["is_first"].tolist(), "rewards": [],
-           "terms_ok": True, "truncated_at": [], "firsts_at": []}
+           "terms_ok": True, "truncated_at": [], "firsts_at": [], "action_rate_ok": True}
+    previous = None  # the action-rate term is this environment's, of its own (clipped) actions
     for k in range(2 * STEPS + 1):
         obs, reward, terminated, truncated, info = env.step(actions[k])
+        a = np.clip(actions[k][0].astype(np.float64), -1, 1)
+        if info["is_first"][0]:
+            previous = None  # its action was ignored: a new episode's first observation
+        else:
+            expected = 0.0 if previous is None else -0.5 * float(np.mean((a - previous) ** 2))
+            rec["action_rate_ok"] &= bool(float(info["log/penalty/action_rate"][0]) == np.float32(expected))
+            previous = a
         assert env.observation_space.contains(obs), obs
         terms = sum(float(v[0]) for key, v in info.items() if key.startswith("log/"))
         rec["terms_ok"] &= bool(abs(terms - reward[0]) <= 1e-3 + 1e-5 * abs(terms))
@@ -62,6 +70,7 @@ def test_gym_api_through_the_graph_is_deterministic(ros_env, processes, tmp_path
         assert run["truncated_at"] == [STEPS - 1, 2 * STEPS], run
         assert run["firsts_at"] == [STEPS] and run["rewards"][STEPS] == 0.0
         assert run["terms_ok"] and all(abs(r) < 1e6 for r in run["rewards"])
+        assert run["action_rate_ok"]
         assert {"excavated_volume", "dust", "dust_paper", "jerk_mean_squared"} <= set(run["metrics"])
     assert len(a["first"]) == len(b["first"]) == 23
     # The episode is the same whether the reset came at the graph's start (run a, often during the

@@ -161,6 +161,30 @@ def test_reward_terms_by_name_and_particle_terms_cached_between_intervals():
     assert min(o["log/penalty/torque"][0] for o in out[1:]) >= -4.0
 
 
+def test_the_action_rate_term_is_the_environments_of_its_own_actions():
+    """penalty/action_rate is computed where the actions are (task.ActionRate), not by the task,
+    whose terms (SIM_REWARD_TERMS, the simulator node's /reward_terms) lack it."""
+    rate = task_mod.ActionRate(2, weight=0.5)
+    assert rate(0, [0.0, 1.0]) == 0.0  # an episode's first action
+    assert rate(0, [1.0, 0.0]) == pytest.approx(-0.5)  # -0.5 mean((1, -1)^2)
+    assert rate(1, [0.5, 0.5]) == 0.0  # each environment its own
+    assert rate(0, [1.0, 0.0, 0.0]) == 0.0  # another length: no term
+    rate.reset(0)
+    assert rate(0, [0.0, 0.0, 0.0]) == 0.0
+    assert "penalty/action_rate" not in task_mod.SIM_REWARD_TERMS
+    assert set(task_mod.SIM_REWARD_TERMS) | {"penalty/action_rate"} == set(REWARD_TERMS)
+    ordered = task_mod.with_action_rate({n: 1.0 for n in reversed(task_mod.SIM_REWARD_TERMS)}, -2.0)
+    assert list(ordered) == list(REWARD_TERMS) and ordered["penalty/action_rate"] == -2.0
+
+    env = small_env()
+    env.reset()
+    assert list(env.task.after_control_steps([])) == []
+    actions = np.random.default_rng(1).uniform(-1.5, 1.5, (4, 1, 18))
+    terms = [env.step(a)["log/penalty/action_rate"][0] for a in actions]
+    expected = [0.0] + [-0.5 * np.mean((b - a) ** 2) for a, b in zip(actions[:-1, 0], actions[1:, 0])]
+    assert terms == pytest.approx(expected, rel=1e-6)  # of the actions given (unclipped), as before
+
+
 def test_the_regolith_pushes_back_on_the_arm():
     """The solver's wrench on the tool reaches MuJoCo (ExcavationSim.step_arms) with the sign of a
     resisting load: through a scripted dig the regolith's joint torques do negative work on the arm
@@ -290,7 +314,7 @@ def test_task_metrics_of_a_hand_made_episode():
         velocities[f_ids, 0] = 0.03
         solver.set_env_state(0, positions, velocities)
         arm.reset(q, qd)
-        task.after_control_step(0, None)
+        task.after_control_step(0)
     lifted = 37
     final = positions.copy()
     final[:lifted, 2] = ep.z_ref + 0.5  # on the lift target (the reward band's middle)

@@ -28,7 +28,8 @@ from regolith_sim.loop import ControlLoop
 from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
 from regolith_sim.render.renderer import RendererConfig
 from regolith_sim.simulation import SimConfig
-from regolith_sim.task import OBSERVATION_SIZE, REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
+from regolith_sim.task import (OBSERVATION_SIZE, REWARD_TERMS, ActionRate, ExcavationTask, TaskConfig, episode_seed,
+                               with_action_rate)
 
 
 def observation_space(cameras=()):
@@ -77,6 +78,8 @@ class ExcavationEnv:
         self.task = ExcavationTask(config.task, config.sim, progress=progress)
         self.loop = ControlLoop(self.task)
         self.num_envs = self.task.num_envs
+        # the action-rate term is the environment's: it has the actions (the task does not)
+        self.action_rate = ActionRate(self.num_envs, dict(config.task.weights)["penalty/action_rate"])
         self.controllers: list[Controller] = [None] * self.num_envs
         self._episode_counts = np.zeros(self.num_envs, dtype=np.int64)
         self._needs_reset = np.ones(self.num_envs, dtype=bool)
@@ -108,6 +111,7 @@ class ExcavationEnv:
         self.infos[env] = self.task.reset(env, seed=seed, tool=self.config.tool if tool is None else tool,
                                           terrain=self.config.terrain)
         self._episode_counts[env] += 1
+        self.action_rate.reset(env)
         tool = self.task.episodes[env].tool
         # the controller moves the tool point (the config's tcp_offset, panda.TOOL_POINT by default), as
         # the graph's controller does: the same for every tool, so actions mean the same on each
@@ -174,12 +178,12 @@ class ExcavationEnv:
                         ctl.compute(arm.q, arm.qd, arm.time)  # the pose the action is relative to
                         ctl.set_action(np.clip(actions[env], -1.0, 1.0), stamp=arm.time)
             tau = np.stack([ctl.compute(arm.q, arm.qd, arm.time) for ctl, arm in zip(self.controllers, sim.arms)])
-            done = loop.end_physics_step(tau, stepped, actions[stepped])
+            done = loop.end_physics_step(tau, stepped)
         rewards = np.zeros(self.num_envs)
         lasts = np.zeros(self.num_envs, dtype=bool)
         terms = [{} for _ in range(self.num_envs)]
         for env, t, truncated in zip(done.envs, done.terms, done.truncated):
-            terms[env] = t
+            terms[env] = t = with_action_rate(t, self.action_rate(env, actions[env]))
             rewards[env] = sum(t.values())
             if truncated:
                 lasts[env] = True

@@ -15,7 +15,9 @@ second callback group takes reward_terms and regolith/metrics. The simulator wai
 command (lockstep), so the graph runs exactly as fast as the caller steps it.
 
 One transition: `step(action)` sends the command answering the last observation (tick t) and
-returns the observation of tick t + 20 ms with the reward_terms of that control step. At an
+returns the observation of tick t + 20 ms with the reward_terms of that control step and the
+action-rate term of its action (penalty/action_rate: computed here, where the actions are; the
+simulator does not read them). At an
 episode's end (regolith/metrics with episode_done at the step's end) the simulator starts the next
 episode at once and never publishes the final state, so the last transition repeats the previous
 observation with the final reward and is_last; the next `step()` ignores its action and returns the
@@ -44,7 +46,7 @@ import time
 import numpy as np
 
 from regolith_policy.env import action_space, depth_key, observation_space
-from regolith_sim.task import METRIC_NAMES, REWARD_TERMS
+from regolith_sim.task import METRIC_NAMES, REWARD_TERMS, ActionRate, with_action_rate
 
 
 class GraphTimeout(RuntimeError):
@@ -115,7 +117,6 @@ class RosExcavationEnv:
         self.period_ns = self.node.period_ns
         group = MutuallyExclusiveCallbackGroup()  # not blocked while the agent waits for an action
         self._lock = threading.Condition()
-        self._rewards: dict[int, float] = {}
         self._terms: dict[int, dict] = {}
         self._done: dict[int, dict] = {}
         self.node.create_subscription(RewardTerms, "reward_terms", self._on_reward, STATE_QOS, callback_group=group)
@@ -134,6 +135,9 @@ class RosExcavationEnv:
         self._closed = False
         atexit.register(self.close)
         self._current = None  # the observation waiting for its action
+        # /reward_terms has the simulator's terms; the action-rate one is this environment's (it has
+        # the actions), added to each transition's terms and reward
+        self._action_rate = ActionRate(1)
         self._held_first = None  # a new episode's first observation that came before the old one's end
         self._needs_reset = True
         self.infos: list[dict] = [{}]
@@ -155,7 +159,6 @@ class RosExcavationEnv:
     def _on_reward(self, msg) -> None:
         t = self._stamp_to_ns(msg.header.stamp)
         with self._lock:
-            self._rewards[t] = float(msg.total)
             self._terms[t] = dict(zip(msg.names, msg.values))
             self._lock.notify_all()
 
@@ -213,7 +216,7 @@ class RosExcavationEnv:
                 raise GraphTimeout(f"missed the first state of episode {response.episode_id}")
             self._agent.actions.put(np.zeros(self.action_dim))
         self._held_first, self._needs_reset = None, False
-        return self._emit(obs, 0.0, {}, first=True, last=False)
+        return self._emit(obs, {}, first=True, last=False)
 
     def step(self, actions: np.ndarray) -> dict:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
@@ -227,18 +230,20 @@ class RosExcavationEnv:
                 self._agent.actions.put(np.zeros(self.action_dim))
                 obs = self._next_observation()
             self._held_first, self._needs_reset = None, False
-            return self._emit(obs, 0.0, {}, first=True, last=False)
+            return self._emit(obs, {}, first=True, last=False)
         previous = self._current
         end_ns = previous.stamp_ns + self.period_ns
-        self._answer(np.clip(actions[0], -1.0, 1.0))
+        action = np.clip(actions[0], -1.0, 1.0)
+        penalty = self._action_rate(0, action)  # of the command the policy node sends (msg.action)
+        self._answer(action)
         deadline = time.monotonic() + self.timeout
         while True:
             with self._lock:
-                if end_ns in self._done and end_ns in self._rewards:
+                if end_ns in self._done and end_ns in self._terms:
                     metrics = self._done.pop(end_ns)
                     self.infos[0] = dict(self.infos[0], **metrics)
                     self._needs_reset = True
-                    return self._emit(previous, self._rewards.pop(end_ns), self._terms.pop(end_ns),
+                    return self._emit(previous, with_action_rate(self._terms.pop(end_ns), penalty),
                                       first=False, last=True, keep=False)
             try:
                 obs = self._agent.observations.get(timeout=0.02)
@@ -250,18 +255,23 @@ class RosExcavationEnv:
                 self._held_first = obs  # the next episode began; its predecessor's end is on its way
             elif obs is not None:
                 with self._lock:
-                    if not self._lock.wait_for(lambda: obs.stamp_ns in self._rewards, timeout=self.timeout):
+                    if not self._lock.wait_for(lambda: obs.stamp_ns in self._terms, timeout=self.timeout):
                         raise GraphTimeout(f"no reward_terms for t={obs.stamp_ns * 1e-9:.3f} s")
-                    reward, terms = self._rewards.pop(obs.stamp_ns), self._terms.pop(obs.stamp_ns)
-                    for old in [k for k in self._rewards if k < obs.stamp_ns]:
-                        del self._rewards[old], self._terms[old]
-                return self._emit(obs, reward, terms, first=False, last=False)
+                    terms = with_action_rate(self._terms.pop(obs.stamp_ns), penalty)
+                    for old in [k for k in self._terms if k < obs.stamp_ns]:
+                        del self._terms[old]
+                return self._emit(obs, terms, first=False, last=False)
             if time.monotonic() > deadline:
                 raise GraphTimeout(f"no observation or episode end within {self.timeout} s")
 
-    def _emit(self, obs, reward: float, terms: dict, first: bool, last: bool, keep: bool = True) -> dict:
+    def _emit(self, obs, terms: dict, first: bool, last: bool, keep: bool = True) -> dict:
+        """terms: the step's reward terms, all of them (REWARD_TERMS order, summed to the reward);
+        {} for an episode's first observation (reward 0)."""
         if keep:
             self._current = obs
+        if first:
+            self._action_rate.reset(0)
+        reward = sum(terms.values()) if terms else 0.0
         out = {"proprio": obs.proprio()[None].astype(np.float32), "reward": np.array([reward], np.float32),
                "is_first": np.array([first]), "is_last": np.array([last]), "is_terminal": np.array([False])}
         for name in REWARD_TERMS:

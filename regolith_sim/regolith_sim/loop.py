@@ -37,7 +37,7 @@ class ControlStep:
     """What a completed control step gave, per environment of `envs` (in that order)."""
 
     envs: list[int]
-    terms: list[dict[str, float]]  # the task's reward terms (regolith_sim.task.REWARD_TERMS)
+    terms: list[dict[str, float]]  # the task's reward terms (regolith_sim.task.SIM_REWARD_TERMS)
     sampled: list[bool]  # whether it read the particles (the 2 s cache's refresh)
     truncated: list[bool]  # the episode's last control step
 
@@ -65,10 +65,9 @@ class ControlLoop:
         self.task.before_physics_step()
         self.task.sim.step_particles()
 
-    def end_physics_step(self, torques: np.ndarray, envs, actions) -> ControlStep | None:
+    def end_physics_step(self, torques: np.ndarray, envs) -> ControlStep | None:
         """The arms' half with torques (E, 7); after the control step's last physics step, the
-        task's control step of `envs` (the environments whose episode the step belongs to) with
-        their actions (one each, or None)."""
+        task's control step of `envs` (the environments whose episode the step belongs to)."""
         self.task.sim.step_arms(torques)
         self.phase += 1
         if self.phase < self.physics_per_control:
@@ -76,7 +75,7 @@ class ControlLoop:
         self.phase = 0
         envs = [int(e) for e in envs]
         sampled = [self.task.episodes[e].metrics.sample_due() for e in envs]
-        terms = self.task.after_control_steps(envs, actions)
+        terms = self.task.after_control_steps(envs)
         return ControlStep(envs=envs, terms=terms, sampled=sampled, truncated=[self.task.truncated(e) for e in envs])
 
 

@@ -14,7 +14,9 @@ Definitions (reward terms as in the paper's reference implementation, weights co
   centre and half width.
 - reward/stabilize = 65536 mean_i [1(|z_i - z_ref - c| < w) (1 - tanh(|v_i| / 0.01))]
 - penalty/dust     = -8192 x the 80th percentile of |v_i|^2, floored at -32768
-- penalty/action_rate = -0.5 mean_k (a_k - a_k,prev)^2
+- penalty/action_rate = -0.5 mean_k (a_k - a_k,prev)^2, 0 for an episode's first action: computed where
+  the actions are (ActionRate: the in-process environment, the ROS training environment), not here;
+  the task's own terms are SIM_REWARD_TERMS, the simulator node's /reward_terms
 - penalty/torque   = -2.5e-5 sum_j tau_j^2, floored at -4
 - penalty/joint_acc = -5e-4 sum_j qdd_j^2, floored at -4
 The particle terms (lift, stabilize, dust) are computed every `particle_term_interval` seconds
@@ -114,6 +116,8 @@ class TaskConfig:
 
 REWARD_TERMS = ("reward/approach", "reward/top_down", "reward/lift", "reward/stabilize", "penalty/dust",
                 "penalty/action_rate", "penalty/torque", "penalty/joint_acc")
+# what the task computes (all but the action-rate term, which needs the actions: ActionRate)
+SIM_REWARD_TERMS = tuple(name for name in REWARD_TERMS if name != "penalty/action_rate")
 OBSERVATION_SIZE = 23  # 7 normalized joint positions, 7 joint torques, 3 + 6 tool pose
 
 
@@ -122,6 +126,34 @@ def episode_seed(base: int, env: int, episode: int) -> int:
     in-process environment and the simulator node both draw episodes this way, so the same base seed
     gives the same episodes in either."""
     return int(np.random.SeedSequence([base, env, episode]).generate_state(1, dtype=np.uint32)[0])
+
+
+class ActionRate:
+    """penalty/action_rate of each environment's consecutive actions within an episode, kept by the
+    consumer of rewards that knows its actions: -weight mean_k (a_k - a_k,prev)^2; 0 for an episode's
+    first action (reset) and for an action of another length than the last."""
+
+    def __init__(self, num_envs: int = 1, weight: float = dict(TaskConfig.weights)["penalty/action_rate"]):
+        self.weight = float(weight)
+        self._previous: list[np.ndarray | None] = [None] * num_envs
+
+    def reset(self, env: int = 0) -> None:
+        self._previous[env] = None
+
+    def __call__(self, env: int, action) -> float:
+        """The term of `action`, the environment's action of the control step just completed."""
+        action = np.array(action, dtype=np.float64)
+        previous, self._previous[env] = self._previous[env], action
+        if previous is None or previous.shape != action.shape:
+            return 0.0
+        return -self.weight * float(np.mean((action - previous) ** 2))
+
+
+def with_action_rate(terms: dict[str, float], penalty: float) -> dict[str, float]:
+    """The task's terms (SIM_REWARD_TERMS) and the action-rate term, in REWARD_TERMS order (so that
+    the reward, their sum, is the same float whoever adds them up)."""
+    terms = dict(terms, **{"penalty/action_rate": float(penalty)})
+    return {name: terms[name] for name in REWARD_TERMS}
 
 
 def rotation_6d(R: np.ndarray) -> np.ndarray:
@@ -296,7 +328,6 @@ class Episode:
     metrics: EpisodeMetrics | None = None
     dust_now: float = 0.0  # fraction of the particles faster than paper_dust_speed at the last control step
     dust_ever: float = 0.0  # fraction ever faster than it this episode (the solver's count_fast)
-    prev_action: np.ndarray | None = None
 
 
 class ExcavationTask:
@@ -432,23 +463,21 @@ class ExcavationTask:
         return proprio_observation(arm.q, arm.tau_measured, tcp, R)
 
     # ------------------------------------------------------------------------------ reward
-    def after_control_step(self, env: int, action: np.ndarray | None) -> dict[str, float]:
-        """Reward terms of the control step just completed (and metric bookkeeping)."""
-        return self.after_control_steps([env], [action])[0]
+    def after_control_step(self, env: int) -> dict[str, float]:
+        """Reward terms (SIM_REWARD_TERMS) of the control step just completed (and metric bookkeeping)."""
+        return self.after_control_steps([env])[0]
 
-    def after_control_steps(self, envs, actions) -> list[dict[str, float]]:
-        """after_control_step for several environments (actions: one per env, or None), with one
-        dust count on the particles' device for all of them."""
+    def after_control_steps(self, envs) -> list[dict[str, float]]:
+        """after_control_step for several environments, with one dust count on the particles' device
+        for all of them."""
         envs = [int(e) for e in envs]
-        if len(actions) != len(envs):
-            raise ValueError(f"need one action (or None) per environment: {len(envs)} envs, {len(actions)} actions")
         fast_now, fast_ever = self.sim.granular.count_fast(envs, self.config.paper_dust_speed)
         n = self.sim.granular.n_per_env
         for env, now, ever in zip(envs, fast_now, fast_ever):
             self.episodes[env].dust_now, self.episodes[env].dust_ever = float(now) / n, float(ever) / n
-        return [self._control_step_terms(env, action) for env, action in zip(envs, actions)]
+        return [self._control_step_terms(env) for env in envs]
 
-    def _control_step_terms(self, env: int, action: np.ndarray | None) -> dict[str, float]:
+    def _control_step_terms(self, env: int) -> dict[str, float]:
         cfg = self.config
         w = dict(cfg.weights)
         ep = self.episodes[env]
@@ -467,18 +496,12 @@ class ExcavationTask:
             ep.particle_terms = self._particle_terms(ep, positions, velocities)
         terms.update(ep.particle_terms)
 
-        if action is not None:
-            action = np.asarray(action, dtype=np.float64)
-            if ep.prev_action is not None and ep.prev_action.shape == action.shape:
-                terms["penalty/action_rate"] = -w["penalty/action_rate"] * float(np.mean((action - ep.prev_action) ** 2))
-            ep.prev_action = action.copy()
-        terms.setdefault("penalty/action_rate", 0.0)
         terms["penalty/torque"] = max(-w["penalty/torque"] * float(np.sum(arm.tau_measured ** 2)), -4.0)
         terms["penalty/joint_acc"] = max(-w["penalty/joint_acc"] * float(np.sum(arm.qdd ** 2)), -4.0)
 
         # metrics at the control rate (dust_now counted on the device by after_control_steps)
         ep.metrics.control_step(arm.qd, velocities, ep.dust_now)
-        return {name: float(terms[name]) for name in REWARD_TERMS}
+        return {name: float(terms[name]) for name in SIM_REWARD_TERMS}
 
     def _particles(self, env: int) -> tuple[np.ndarray, np.ndarray]:
         return self.sim.granular.env_positions(env), self.sim.granular.env_velocities(env)

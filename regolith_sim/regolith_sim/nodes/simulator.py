@@ -5,7 +5,7 @@ torque), external_joint_torques (with each joint state: effort = the joint torqu
 wrench on the tool, which a real Franka estimates), consumes joint_effort_command. Simulation-only:
 regolith/points (PointCloud2: x, y, z and vx, vy, vz, every cloud period and at each particle-cache
 refresh and episode end, the states the metrics read), tool/wrench, reward_terms (each 50 Hz control
-step), regolith/metrics, and the latched geometry
+step: the task's terms, all but the action-rate one, which the consumer that has the actions adds), regolith/metrics, and the latched geometry
 terrain (Heightfield) and tool/geometry (ToolGeometry, also what the controller and renderer use).
 Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md.
 
@@ -44,7 +44,7 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, PointCloud2
 
-from regolith_msgs.msg import ExcavationMetrics, Heightfield, JointEffortCommand, OscCommand, RewardTerms, ToolGeometry
+from regolith_msgs.msg import ExcavationMetrics, Heightfield, JointEffortCommand, RewardTerms, ToolGeometry
 from regolith_msgs.srv import ResetEpisode
 from regolith_sim import panda
 from regolith_sim.effort_watchdog import EffortWatchdog, Transition
@@ -53,7 +53,7 @@ from regolith_sim.loop import ControlLoop, EpisodeClock, Every
 from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
 from regolith_sim.nodes.parameters import SIMULATOR, declare, init
 from regolith_sim.simulation import SimConfig
-from regolith_sim.task import METRIC_NAMES, REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
+from regolith_sim.task import METRIC_NAMES, SIM_REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
 
 STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
@@ -95,7 +95,7 @@ class SimulatorNode(Node):
         self.wait_for_subscribers = int(p("wait_for_subscribers", 1))
         self.wait_for_recorder = bool(p("wait_for_recorder", False))  # every topic matched at least once
         self.recorder_node = p("recorder_node", "recorder")  # its name: it must listen to the others' topics too
-        self.wait_for_policy = bool(p("wait_for_policy", False))  # an osc_command writer matched (jerk metric)
+        self.wait_for_policy = bool(p("wait_for_policy", False))  # an osc_command writer (the bag's commands)
         self.episode_start_delay = float(p("episode_start_delay", 0.3))
         self.metrics_period = 1.0 / float(p("metrics_rate", 1.0))
         granular = GranularConfig(particles_per_env=int(p("particles", 3000)),
@@ -127,14 +127,15 @@ class SimulatorNode(Node):
         self.tool_pub = self.create_publisher(ToolGeometry, "tool/geometry", LATCHED_QOS)
         self.effort_sub = self.create_subscription(JointEffortCommand, "joint_effort_command", self._on_effort,
                                                    STATE_QOS)
-        self.command_sub = self.create_subscription(OscCommand, "osc_command", self._on_osc_command, STATE_QOS)
+        # only to wait for the policy at start-up: the simulator reads no command of it (the
+        # action-rate term is computed where the actions are, docs/interfaces.md)
+        self.command_topic = self.resolve_topic_name("osc_command")
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         self.status_pub = self.create_publisher(DiagnosticArray, "diagnostics", STATE_QOS)
 
         self._lock = threading.Condition()
         self.watchdog = EffortWatchdog(self.effort_timeout if self.mode == "free_running" else self.command_timeout)
         self._answers: dict[int, np.ndarray] = {}
-        self._actions: dict[int, np.ndarray] = {}
         # The simulation is touched by the stepping thread and by the reset service (executor
         # thread): _sim_lock serializes them; a reset bumps _generation so a pending wait for an
         # effort command of the old episode gives up.
@@ -167,16 +168,6 @@ class SimulatorNode(Node):
                 self._answers[stamp_to_ns(msg.header.stamp)] = tau
             else:
                 self.watchdog.receive(tau, stamp_to_ns(msg.header.stamp) * 1e-9, time.monotonic())
-            self._lock.notify_all()
-
-    def _on_osc_command(self, msg: OscCommand) -> None:
-        action = np.asarray(msg.action, dtype=float)
-        usable = action.size and np.all(np.isfinite(action))
-        with self._lock:
-            # None for an unusable one: it came (nothing to wait for) but has no action-rate term
-            self._actions[stamp_to_ns(msg.header.stamp)] = action if usable else None
-            while len(self._actions) > 64:
-                self._actions.pop(min(self._actions))
             self._lock.notify_all()
 
     def _on_reset(self, request, response):
@@ -213,11 +204,9 @@ class SimulatorNode(Node):
         self._metrics_due = Every(self.metrics_period)
         with self._lock:
             self._answers.clear()
-            self._actions.clear()
             self._generation += 1
             self.watchdog.reset(self._episode_start_ns * 1e-9)
             self._lock.notify_all()
-        self._control_start_ns = self.now_ns()
         stamp = ns_to_stamp(self.now_ns())
         ep = self.task.episodes[0]
         terrain_grid = self.task.sim.granular.terrains[0]
@@ -360,7 +349,7 @@ class SimulatorNode(Node):
             # before its reader is matched is lost to it, and lockstep would wait for its answer
             ready = (self.state_pub.get_subscription_count() >= self.wait_for_subscribers
                      and self.effort_sub.get_publisher_count() > 0
-                     and (not self.wait_for_policy or self.command_sub.get_publisher_count() > 0))
+                     and (not self.wait_for_policy or self.count_publishers(self.command_topic) > 0))
             if ready and self.wait_for_recorder:
                 ready = all(pub.get_subscription_count() > 0 for pub in
                             (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub, self.metrics_pub,
@@ -374,7 +363,7 @@ class SimulatorNode(Node):
             time.sleep(0.05)
         self.get_logger().warn(f"{self.count_subscribers('joint_states')} of {self.wait_for_subscribers} joint_states "
                                f"subscribers, {self.effort_sub.get_publisher_count()} controller(s) and "
-                               f"{self.command_sub.get_publisher_count()} policies matched "
+                               f"{self.count_publishers(self.command_topic)} policies matched "
                                + (f"(recorder '{self.recorder_node}' missing on: "
                                   f"{[t for t in self._recorded_topics() if not self._recorder_listens(t)]}) "
                                   if self.wait_for_recorder else "")
@@ -382,7 +371,7 @@ class SimulatorNode(Node):
 
     def _recorded_topics(self) -> list[str]:
         topics = [self.clock_pub.topic_name, self.effort_sub.topic_name]
-        return topics + [self.command_sub.topic_name] if self.wait_for_policy else topics
+        return topics + [self.command_topic] if self.wait_for_policy else topics
 
     def _recorder_listens(self, topic: str) -> bool:
         return any(info.node_name == self.recorder_node for info in self.get_subscriptions_info_by_topic(topic))
@@ -427,19 +416,17 @@ class SimulatorNode(Node):
 
     def _step(self, tau: np.ndarray) -> str:
         """One physics step and everything due after it; 'done' when the last episode has ended."""
-        action = self._action_of_tick() if self.loop.phase == self.loop.physics_per_control - 1 else None
-        control = self.loop.end_physics_step(tau[None], [0], [action])  # after begin_physics_step (see run)
+        control = self.loop.end_physics_step(tau[None], [0])  # after begin_physics_step (see run)
         self.steps += 1
         stamp = ns_to_stamp(self.now_ns())
         self.publish_wrench(stamp)
         episode_t = (self.now_ns() - self._episode_start_ns) * 1e-9
         if control is not None:
             terms = control.terms[0]
-            reward = RewardTerms(names=list(REWARD_TERMS), values=[terms[n] for n in REWARD_TERMS],
+            reward = RewardTerms(names=list(SIM_REWARD_TERMS), values=[terms[n] for n in SIM_REWARD_TERMS],
                                  total=float(sum(terms.values())), episode_id=self.episode_info["episode_id"])
             reward.header.stamp = stamp
             self.reward_pub.publish(reward)
-            self._control_start_ns = self.now_ns()
         sampled, truncated = (control.sampled[0], control.truncated[0]) if control is not None else (False, False)
         if self._cloud_due.due(episode_t):
             self.publish_cloud(stamp)
@@ -462,22 +449,6 @@ class SimulatorNode(Node):
             self.publish_status(stamp)
         return "running"
 
-    def _action_of_tick(self) -> np.ndarray | None:
-        """The action of the control step now ending (its osc_command's), for the action-rate term."""
-        with self._lock:
-            if self.mode == "lockstep" and self.wait_for_policy:
-                # The controller applied this tick's command long ago, but the simulator's own
-                # copy (for the action-rate term) can lag under load; without it the reward
-                # would differ between two lockstep runs (seen in a clean CI run).
-                tick, deadline = self._control_start_ns, time.monotonic() + self.command_timeout
-                while tick not in self._actions and rclpy.ok() and not self._stop.is_set() \
-                        and time.monotonic() < deadline:
-                    self._lock.wait(0.1)
-                if tick not in self._actions and rclpy.ok() and not self._stop.is_set():
-                    self.get_logger().warn(f"no osc_command for t={tick * 1e-9:.3f} s within "
-                                           f"{self.command_timeout} s: no action-rate term for it",
-                                           throttle_duration_sec=2.0)
-            return self._actions.pop(self._control_start_ns, None)
 
 def main(args=None):
     # Own signal handling, as the controller's and the policy's: rclpy's default handler shuts the
