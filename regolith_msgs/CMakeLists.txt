@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/RewardTerms.msg"
   "msg/Heightfield.msg"
   "msg/ToolGeometry.msg"
+  "msg/Episode.msg"
   "srv/ResetEpisode.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs shape_msgs
 )

@@ -65,7 +65,7 @@ class _HandOver:
         self.idle.set()
 
     def reset(self) -> None:
-        pass  # the node calls it at each new tool (episode); is_first carries that to the caller
+        pass  # the node calls it at each new tool; the environment learns of episodes from /episode
 
     def act(self, obs) -> np.ndarray:
         self.idle.clear()
@@ -96,9 +96,9 @@ class RosExcavationEnv:
         from rclpy.executors import MultiThreadedExecutor
         from rclpy.parameter import Parameter
 
-        from regolith_msgs.msg import ExcavationMetrics, RewardTerms
+        from regolith_msgs.msg import Episode, ExcavationMetrics, RewardTerms
         from regolith_msgs.srv import ResetEpisode
-        from regolith_policy.nodes.policy import STATE_QOS, PolicyNode, stamp_to_ns
+        from regolith_policy.nodes.policy import LATCHED_QOS, STATE_QOS, PolicyNode, stamp_to_ns
 
         self._stamp_to_ns = stamp_to_ns
         self._owns_context = not rclpy.ok()
@@ -119,9 +119,11 @@ class RosExcavationEnv:
         self._lock = threading.Condition()
         self._terms: dict[int, dict] = {}
         self._done: dict[int, dict] = {}
+        self._episodes: dict[int, dict] = {}  # start stamp -> id and seed, from the latched /episode
         self.node.create_subscription(RewardTerms, "reward_terms", self._on_reward, STATE_QOS, callback_group=group)
         self.node.create_subscription(ExcavationMetrics, "regolith/metrics", self._on_metrics, STATE_QOS,
                                       callback_group=group)
+        self.node.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS, callback_group=group)
         self._reset_client = self.node.create_client(ResetEpisode, "reset_episode", callback_group=group)
         self._reset_type = ResetEpisode
         self._executor = MultiThreadedExecutor(num_threads=3)
@@ -161,6 +163,23 @@ class RosExcavationEnv:
         with self._lock:
             self._terms[t] = dict(zip(msg.names, msg.values))
             self._lock.notify_all()
+
+    def _on_episode(self, msg) -> None:
+        with self._lock:
+            self._episodes[self._stamp_to_ns(msg.header.stamp)] = {"episode_id": msg.episode_id, "seed": msg.seed}
+            while len(self._episodes) > 16:
+                self._episodes.pop(min(self._episodes))
+            self._lock.notify_all()
+
+    def _starts_episode(self, obs) -> dict | None:
+        """The episode whose first state obs is (its id and seed), None for a later state. Waits
+        for the /episode of obs's episode when none starting at or after it is known yet (the
+        simulator publishes it before the episode's first state, but on another topic)."""
+        with self._lock:
+            if not self._lock.wait_for(lambda: self._episodes and max(self._episodes) >= obs.stamp_ns,
+                                       timeout=self.timeout):
+                raise GraphTimeout(f"no /episode for t={obs.stamp_ns * 1e-9:.3f} s or later within {self.timeout} s")
+            return self._episodes.get(obs.stamp_ns)
 
     def _on_metrics(self, msg) -> None:
         if not msg.episode_done:
@@ -226,10 +245,11 @@ class RosExcavationEnv:
             raise ValueError("non-finite action")
         if self._needs_reset:  # after is_last: the new episode's first observation
             obs = self._held_first or self._next_observation()
-            while not obs.is_first:  # a late observation of the old episode
+            while (episode := self._starts_episode(obs)) is None:  # a late observation of the old episode
                 self._agent.actions.put(np.zeros(self.action_dim))
                 obs = self._next_observation()
             self._held_first, self._needs_reset = None, False
+            self.infos[0] = dict(episode)
             return self._emit(obs, {}, first=True, last=False)
         previous = self._current
         end_ns = previous.stamp_ns + self.period_ns
@@ -251,7 +271,7 @@ class RosExcavationEnv:
                 obs = None
             if obs is not None and obs.stamp_ns < end_ns:  # late, of an earlier tick: hold
                 self._agent.actions.put(np.zeros(self.action_dim))
-            elif obs is not None and (obs.is_first or obs.stamp_ns > end_ns):
+            elif obs is not None and obs.stamp_ns > end_ns:
                 self._held_first = obs  # the next episode began; its predecessor's end is on its way
             elif obs is not None:
                 with self._lock:

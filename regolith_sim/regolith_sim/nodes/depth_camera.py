@@ -1,8 +1,9 @@
 """Depth camera node: the simulated stand-in for the workspace's depth cameras.
 
 Subscribes to what a renderer needs: joint_states (the arm's pose), regolith/points (PointCloud2,
-x/y/z float32 in `world`), and the latched terrain (Heightfield) and tool/geometry (ToolGeometry, in
-the flange frame). Publishes per camera camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1,
+x/y/z float32 in `world`), the latched terrain (Heightfield) and tool/geometry (ToolGeometry, in
+the flange frame), and the latched episode (regolith_msgs/Episode: a new episode drops the older
+clouds and its first state gets a frame). Publishes per camera camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1,
 metres, REP 118: +inf no return, -inf too close, NaN invalid) and camera_<name>/depth/camera_info,
 in frame camera_<name>_optical_frame, stamped with the sim time of the joint state it rendered. A
 frame is due for every joint state whose stamp reaches the next multiple of 1/rate (rate 0: every
@@ -33,7 +34,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
-from regolith_msgs.msg import Heightfield, ToolGeometry
+from regolith_msgs.msg import Episode, Heightfield, ToolGeometry
 from regolith_sim import panda
 from regolith_sim.nodes.conversions import cloud_to_points, stamp_to_ns, tool_mesh_arrays
 from regolith_sim.nodes.parameters import DEPTH_CAMERA, declare, init
@@ -125,6 +126,7 @@ class DepthCameraNode(Node):
         self.create_subscription(PointCloud2, "regolith/points", self._on_cloud, CLOUD_QOS)
         self.create_subscription(Heightfield, "terrain", self._on_terrain, LATCHED_QOS)
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
+        self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
 
         self._worker = threading.Thread(target=self._render_loop, name="depth_render", daemon=True)
         self._worker.start()
@@ -178,7 +180,7 @@ class DepthCameraNode(Node):
         with self._lock:
             self._last_state_wall = time.monotonic()
             if self._last_state_ns is not None and t_ns < self._last_state_ns:
-                self._next_ns = None  # time went back (a new run or a reset): start over
+                self._next_ns = None  # time went back: a restarted simulator or a replay, start over
             self._last_state_ns = t_ns
             if self._next_ns is not None and t_ns < self._next_ns:
                 return
@@ -200,9 +202,21 @@ class DepthCameraNode(Node):
         t_ns = stamp_to_ns(msg.header.stamp)
         with self._lock:
             if self._clouds and t_ns < self._clouds[-1][0]:
-                self._clouds.clear()  # time went back: the old clouds belong to another run
+                self._clouds.clear()  # time went back: the old clouds belong to another run (a restart)
             self._clouds.append((t_ns, points))
             self._lock.notify_all()
+
+    def _on_episode(self, msg: Episode) -> None:
+        """A new episode (the simulator's latched /episode, before its first state): the earlier
+        episodes' clouds are dropped, and its first state gets a frame, then every 1/rate."""
+        start = stamp_to_ns(msg.header.stamp)
+        with self._lock:
+            kept = [cloud for cloud in self._clouds if cloud[0] >= start]
+            self._clouds.clear()
+            self._clouds.extend(kept)
+            if self._last_state_ns is None or self._last_state_ns < start:  # (none of its states yet)
+                self._next_ns = start
+        self.get_logger().info(f"episode {msg.episode_id} from t={start * 1e-9:.3f} s (tool {msg.tool!r})")
 
     def _on_terrain(self, msg: Heightfield) -> None:
         try:

@@ -5,8 +5,10 @@ torque), external_joint_torques (with each joint state: effort = the joint torqu
 wrench on the tool, which a real Franka estimates), consumes joint_effort_command. Simulation-only:
 regolith/points (PointCloud2: x, y, z and vx, vy, vz, every cloud period and at each particle-cache
 refresh and episode end, the states the metrics read), tool/wrench, reward_terms (each 50 Hz control
-step: the task's terms, all but the action-rate one, which the consumer that has the actions adds), regolith/metrics, and the latched geometry
-terrain (Heightfield) and tool/geometry (ToolGeometry, also what the controller and renderer use).
+step: the task's terms, all but the action-rate one, which the consumer that has the actions
+adds), regolith/metrics, the latched episode (regolith_msgs/Episode: id, seed, start stamp, tool and
+terrain of the episode starting), and the latched geometry terrain (Heightfield) and tool/geometry
+(ToolGeometry, also what the controller and renderer use).
 Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md.
 
 Stepping (parameter `mode`):
@@ -44,7 +46,7 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, PointCloud2
 
-from regolith_msgs.msg import ExcavationMetrics, Heightfield, JointEffortCommand, RewardTerms, ToolGeometry
+from regolith_msgs.msg import Episode, ExcavationMetrics, Heightfield, JointEffortCommand, RewardTerms, ToolGeometry
 from regolith_msgs.srv import ResetEpisode
 from regolith_sim import panda
 from regolith_sim.effort_watchdog import EffortWatchdog, Transition
@@ -125,6 +127,7 @@ class SimulatorNode(Node):
         self.metrics_pub = self.create_publisher(ExcavationMetrics, "regolith/metrics", STATE_QOS)
         self.terrain_pub = self.create_publisher(Heightfield, "terrain", LATCHED_QOS)
         self.tool_pub = self.create_publisher(ToolGeometry, "tool/geometry", LATCHED_QOS)
+        self.episode_pub = self.create_publisher(Episode, "episode", LATCHED_QOS)
         self.effort_sub = self.create_subscription(JointEffortCommand, "joint_effort_command", self._on_effort,
                                                    STATE_QOS)
         # only to wait for the policy at start-up: the simulator reads no command of it (the
@@ -209,6 +212,9 @@ class SimulatorNode(Node):
             self._lock.notify_all()
         stamp = ns_to_stamp(self.now_ns())
         ep = self.task.episodes[0]
+        episode = Episode(episode_id=info["episode_id"], seed=info["seed"], tool=info["tool"], terrain=info["terrain"])
+        episode.header.stamp = stamp
+        self.episode_pub.publish(episode)  # first: what starts now, before the things it consists of
         terrain_grid = self.task.sim.granular.terrains[0]
         self.terrain_pub.publish(heightfield_msg(terrain_grid.origin, terrain_grid.cell, terrain_grid.heights,
                                                  stamp, self.frame_id))
@@ -220,7 +226,7 @@ class SimulatorNode(Node):
         self.publish_status(stamp)
         # Lockstep determinism needs the controller to mount this tool before it answers the first
         # state: wait until every matched reader has the geometry, then give callbacks a moment.
-        for pub in (self.tool_pub, self.terrain_pub):
+        for pub in (self.episode_pub, self.tool_pub, self.terrain_pub):
             if not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0)):
                 self.get_logger().warn(f"{pub.topic_name}: not acknowledged by all readers within 5 s")
         time.sleep(self.episode_start_delay)

@@ -23,7 +23,7 @@ import numpy as np
 from regolith_sim.granular import GranularConfig
 from regolith_sim.task import METRIC_NAMES, EpisodeMetrics, TaskConfig, fast_fraction
 
-TOPICS = ("/tool/geometry", "/joint_states", "/regolith/points", "/regolith/metrics")
+TOPICS = ("/episode", "/tool/geometry", "/joint_states", "/regolith/points", "/regolith/metrics")
 TICK_TOLERANCE_NS = 100_000  # a stamp this close to a control tick is the tick's (physics steps are 4 ms apart)
 
 
@@ -37,7 +37,8 @@ def _message_class(type_name: str):
 
 
 def read_episodes(path) -> list[dict]:
-    """Per episode in the bag (one per tool mount): its start stamp and, by stamp, its joint states'
+    """Per episode in the bag (one per /episode message; a recording without them, from before
+    regolith_msgs/Episode: one per tool mount): its start stamp and, by stamp, its joint states'
     velocities, its clouds (positions, velocities) and its published metrics messages."""
     from rclpy.serialization import deserialize_message
 
@@ -48,7 +49,7 @@ def read_episodes(path) -> list[dict]:
     for m in BagReader(str(path)).messages(topics=list(TOPICS)):
         cls = classes.setdefault(m.type, _message_class(m.type))
         by_topic[m.topic].append(deserialize_message(m.data, cls))
-    starts = sorted({_stamp_ns(msg) for msg in by_topic["/tool/geometry"]})
+    starts = sorted({_stamp_ns(msg) for msg in by_topic["/episode"] or by_topic["/tool/geometry"]})
     episodes = [{"start_ns": s, "qd": {}, "clouds": {}, "metrics": []} for s in starts]
 
     def episode_of(t_ns: int) -> dict | None:
