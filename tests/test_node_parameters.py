@@ -56,7 +56,8 @@ def declared(monkeypatch, package, exe, args=()) -> dict:
     if exe == "simulator":
         from regolith_sim.nodes import simulator
         # no task (piles, MuJoCo): the rest of the node is built, whatever it declares after it
-        monkeypatch.setattr(simulator, "ExcavationTask", lambda *args, **kwargs: types.SimpleNamespace())
+        monkeypatch.setattr(simulator, "ExcavationTask",
+                            lambda *args, **kwargs: types.SimpleNamespace(physics_per_control=5, dt_control=0.02))
         cls = simulator.SimulatorNode
     elif exe == "depth_camera":
         from regolith_sim.nodes import depth_camera
