@@ -85,7 +85,7 @@ def test_the_fast_dds_profile_parses(tmp_path):
 # issue 24's list: each used to be accepted (or to fail only after the nodes were up)
 BAD_SETTINGS = [
     ("simulator.particles=0", "'particles' = 0"),
-    ("simulator.physics_rate=0.0", "'physics_rate' = 0.0"),
+    ("simulator.physics_rate_hz=0.0", "'physics_rate_hz' = 0.0"),
     ("simulator.pointcloud_rate=0.0", "'pointcloud_rate' = 0.0"),
     ("simulator.metrics_rate=0", "'metrics_rate' = 0"),
     ("simulator.episode_duration=-1.0", "'episode_duration' = -1.0"),

@@ -346,7 +346,7 @@ SIMULATOR = NodeRules("simulator", {
     "flat_terrain": Flag(),
     "randomize_material": Flag(),
     "particle_term_interval": positive,
-    "physics_rate": Number(0.0, low_open=True, multiple_of=CONTROL_RATE_HZ, note="Hz"),
+    "physics_rate_hz": Number(0.0, low_open=True, multiple_of=CONTROL_RATE_HZ, note="Hz"),
     "robot_compensates_gravity": Flag(),
 })
 

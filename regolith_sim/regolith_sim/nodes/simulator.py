@@ -109,7 +109,7 @@ class SimulatorNode(Node):
                                  flat=bool(p("flat_terrain", False)),
                                  randomize_material=bool(p("randomize_material", True)),
                                  particle_term_interval=float(p("particle_term_interval", 2.0)))
-        sim_config = SimConfig(num_envs=1, physics_rate_hz=float(p("physics_rate", 250.0)), granular=granular,
+        sim_config = SimConfig(num_envs=1, physics_rate_hz=float(p("physics_rate_hz", 250.0)), granular=granular,
                                device=device)
         sim_config = dataclasses.replace(sim_config, arm=dataclasses.replace(
             sim_config.arm, robot_compensates_gravity=bool(p("robot_compensates_gravity", True))))
