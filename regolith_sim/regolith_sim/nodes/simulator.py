@@ -149,6 +149,11 @@ class SimulatorNode(Node):
         self.missed_commands = 0
         self.rejected_commands = 0
         self.steps = 0
+        # lockstep's profile: wall s waiting for effort commands [between ticks, at control ticks]
+        # (the policy answers those first) and the steps of each, and in the particles' half
+        self.waited = np.zeros(2)
+        self.waited_steps = np.zeros(2, dtype=int)
+        self.particles_s = 0.0
         self._cloud_stamp_ns: int | None = None  # the last cloud's stamp (one cloud per state at most)
         self._started_up = threading.Event()  # run() has waited for the graph (lockstep) and steps
         self._stop = threading.Event()  # run() replaces it with the one main() sets on SIGINT / SIGTERM
@@ -402,10 +407,16 @@ class SimulatorNode(Node):
             with self._sim_lock:
                 generation = self._generation
                 t_ns = self.publish_state()
+                tick = int(self.loop.at_control_tick)
                 # the particles' half of the step needs no torques: it runs while the controller
                 # answers this state (Warp's kernels release the GIL), hiding the round trip
+                began = time.perf_counter()
                 self.loop.begin_physics_step()
+                self.particles_s += time.perf_counter() - began
+            began = time.perf_counter()
             tau = self._command_for(t_ns, generation)
+            self.waited[tick] += time.perf_counter() - began
+            self.waited_steps[tick] += 1
             with self._sim_lock:
                 if tau is None or generation != self._generation:
                     continue  # a reset came in between: start over from the new episode's state
@@ -489,6 +500,10 @@ def main(args=None):
         node.get_logger().info(f"stopped after {node.steps} steps, {len(node.finished_episodes)} episodes, "
                                f"{node.missed_commands} missed and {node.rejected_commands} rejected commands, "
                                f"{node.watchdog.held_steps} steps held ({node.watchdog.holds} holds)")
+        wait_ms = 1e3 * node.waited / np.maximum(node.waited_steps, 1)
+        node.get_logger().info(f"a step's particles' half took {1e3 * node.particles_s / max(node.steps, 1):.2f} ms, "
+                               f"then waited {wait_ms[1]:.2f} ms for the effort command at control ticks, "
+                               f"{wait_ms[0]:.2f} ms between")
         time.sleep(0.5)  # let the last reliable messages go out
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
