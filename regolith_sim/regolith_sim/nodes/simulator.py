@@ -52,6 +52,7 @@ from regolith_sim import panda
 from regolith_sim.effort_watchdog import EffortWatchdog, Transition
 from regolith_sim.granular import GranularConfig
 from regolith_sim.loop import ControlLoop, EpisodeClock, Every
+from regolith_sim.nodes.outbox import Outbox
 from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
 from regolith_sim.nodes.parameters import SIMULATOR, declare, init
 from regolith_sim.simulation import SimConfig
@@ -136,6 +137,8 @@ class SimulatorNode(Node):
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         self.status_pub = self.create_publisher(DiagnosticArray, "diagnostics", STATE_QOS)
 
+        # every message goes out through one publishing thread, in order: off the stepping thread
+        self.outbox = Outbox()
         self._lock = threading.Condition()
         self.watchdog = EffortWatchdog(self.effort_timeout if self.mode == "free_running" else self.command_timeout)
         self._answers: dict[int, np.ndarray] = {}
@@ -150,10 +153,11 @@ class SimulatorNode(Node):
         self.rejected_commands = 0
         self.steps = 0
         # lockstep's profile: wall s waiting for effort commands [between ticks, at control ticks]
-        # (the policy answers those first) and the steps of each, and in the particles' half
+        # (the policy answers those first) and the steps of each; wall s publishing the state, in
+        # the particles' half and in the arms' half with its outputs
         self.waited = np.zeros(2)
         self.waited_steps = np.zeros(2, dtype=int)
-        self.particles_s = 0.0
+        self.spent = {"state": 0.0, "particles": 0.0, "arms and outputs": 0.0}
         self._cloud_stamp_ns: int | None = None  # the last cloud's stamp (one cloud per state at most)
         self._started_up = threading.Event()  # run() has waited for the graph (lockstep) and steps
         self._stop = threading.Event()  # run() replaces it with the one main() sets on SIGINT / SIGTERM
@@ -219,11 +223,11 @@ class SimulatorNode(Node):
         ep = self.task.episodes[0]
         episode = Episode(episode_id=info["episode_id"], seed=info["seed"], tool=info["tool"], terrain=info["terrain"])
         episode.header.stamp = stamp
-        self.episode_pub.publish(episode)  # first: what starts now, before the things it consists of
+        self.outbox.send(self.episode_pub, episode)  # first: what starts now, before the things it consists of
         terrain_grid = self.task.sim.granular.terrains[0]
-        self.terrain_pub.publish(heightfield_msg(terrain_grid.origin, terrain_grid.cell, terrain_grid.heights,
-                                                 stamp, self.frame_id))
-        self.tool_pub.publish(tool_geometry_msg(ep.tool, stamp, self.flange_frame))
+        self.outbox.send(self.terrain_pub, heightfield_msg(terrain_grid.origin, terrain_grid.cell,
+                                                           terrain_grid.heights, stamp, self.frame_id))
+        self.outbox.send(self.tool_pub, tool_geometry_msg(ep.tool, stamp, self.flange_frame))
         # the new pile at the episode's first state, so that no camera shows the old one (clouds then
         # follow every cloud period of episode time, on control ticks when the period is a multiple)
         self.publish_cloud(stamp)
@@ -231,6 +235,7 @@ class SimulatorNode(Node):
         self.publish_status(stamp)
         # Lockstep determinism needs the controller to mount this tool before it answers the first
         # state: wait until every matched reader has the geometry, then give callbacks a moment.
+        self.outbox.flush()
         for pub in (self.episode_pub, self.tool_pub, self.terrain_pub):
             if not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0)):
                 self.get_logger().warn(f"{pub.topic_name}: not acknowledged by all readers within 5 s")
@@ -244,7 +249,7 @@ class SimulatorNode(Node):
     def publish_state(self) -> int:
         t_ns = self.now_ns()
         stamp = ns_to_stamp(t_ns)
-        self.clock_pub.publish(Clock(clock=stamp))
+        self.outbox.send(self.clock_pub, Clock(clock=stamp))
         arm = self.task.sim.arms[0]
         msg = JointState()
         msg.header.stamp = stamp
@@ -252,18 +257,18 @@ class SimulatorNode(Node):
         msg.position = arm.q.tolist()
         msg.velocity = arm.qd.tolist()
         msg.effort = arm.tau_measured.tolist()
-        self.state_pub.publish(msg)
+        self.outbox.send(self.state_pub, msg)
         external = JointState()
         external.header.stamp = stamp
         external.name = self.joint_names
         external.effort = arm.tau_external.tolist()
-        self.external_pub.publish(external)
+        self.outbox.send(self.external_pub, external)
         return t_ns
 
     def publish_cloud(self, stamp) -> None:
         granular = self.task.sim.granular
-        self.cloud_pub.publish(points_to_cloud(granular.env_positions(0), stamp, self.frame_id,
-                                               velocities=granular.env_velocities(0)))
+        self.outbox.send(self.cloud_pub, points_to_cloud(granular.env_positions(0), stamp, self.frame_id,
+                                                         velocities=granular.env_velocities(0)))
         self._cloud_stamp_ns = stamp_to_ns(stamp)
 
     def publish_wrench(self, stamp) -> None:
@@ -273,7 +278,7 @@ class SimulatorNode(Node):
         msg.header.frame_id = self.frame_id
         msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in w[:3])
         msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(v) for v in w[3:])
-        self.wrench_pub.publish(msg)
+        self.outbox.send(self.wrench_pub, msg)
 
     def publish_status(self, stamp) -> None:
         """The robot's status on diagnostics: whether it applies effort commands or holds, and why."""
@@ -290,7 +295,7 @@ class SimulatorNode(Node):
                          for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = stamp
-        self.status_pub.publish(msg)
+        self.outbox.send(self.status_pub, msg)
 
     def report(self, transition: Transition | None) -> None:
         """A hold that starts or ends: once in the log, and on diagnostics at once."""
@@ -319,7 +324,7 @@ class SimulatorNode(Node):
         for key in ("episode_id", "particle_count", "episode_time", *METRIC_NAMES):
             setattr(msg, key, type(getattr(msg, key))(m[key]))
         msg.episode_done = done
-        self.metrics_pub.publish(msg)
+        self.outbox.send(self.metrics_pub, msg)
         return m
 
     # ------------------------------------------------------------------------------ stepping
@@ -406,22 +411,27 @@ class SimulatorNode(Node):
         while not stop.is_set() and rclpy.ok():
             with self._sim_lock:
                 generation = self._generation
+                began = time.perf_counter()
                 t_ns = self.publish_state()
                 tick = int(self.loop.at_control_tick)
                 # the particles' half of the step needs no torques: it runs while the controller
                 # answers this state (Warp's kernels release the GIL), hiding the round trip
-                began = time.perf_counter()
+                published = time.perf_counter()
                 self.loop.begin_physics_step()
-                self.particles_s += time.perf_counter() - began
-            began = time.perf_counter()
+                stepped = time.perf_counter()
             tau = self._command_for(t_ns, generation)
-            self.waited[tick] += time.perf_counter() - began
+            answered = time.perf_counter()
+            self.spent["state"] += published - began
+            self.spent["particles"] += stepped - published
+            self.waited[tick] += answered - stepped
             self.waited_steps[tick] += 1
             with self._sim_lock:
                 if tau is None or generation != self._generation:
                     continue  # a reset came in between: start over from the new episode's state
-                if self._step(tau) == "done":
-                    break
+                done = self._step(tau) == "done"
+            self.spent["arms and outputs"] += time.perf_counter() - answered
+            if done:
+                break
             if self.mode == "free_running":
                 next_wall += period
                 delay = next_wall - time.monotonic()
@@ -430,6 +440,7 @@ class SimulatorNode(Node):
                 else:
                     next_wall = time.monotonic()  # fell behind: no burst to catch up
         self.publish_state()  # the final state, so nodes see the episode's end
+        self.outbox.flush()
 
     def _step(self, tau: np.ndarray) -> str:
         """One physics step and everything due after it; 'done' when the last episode has ended."""
@@ -443,7 +454,7 @@ class SimulatorNode(Node):
             reward = RewardTerms(names=list(SIM_REWARD_TERMS), values=[terms[n] for n in SIM_REWARD_TERMS],
                                  total=float(sum(terms.values())), episode_id=self.episode_info["episode_id"])
             reward.header.stamp = stamp
-            self.reward_pub.publish(reward)
+            self.outbox.send(self.reward_pub, reward)
         sampled, truncated = (control.sampled[0], control.truncated[0]) if control is not None else (False, False)
         if self._cloud_due.due(episode_t):
             self.publish_cloud(stamp)
@@ -501,9 +512,11 @@ def main(args=None):
                                f"{node.missed_commands} missed and {node.rejected_commands} rejected commands, "
                                f"{node.watchdog.held_steps} steps held ({node.watchdog.holds} holds)")
         wait_ms = 1e3 * node.waited / np.maximum(node.waited_steps, 1)
-        node.get_logger().info(f"a step's particles' half took {1e3 * node.particles_s / max(node.steps, 1):.2f} ms, "
-                               f"then waited {wait_ms[1]:.2f} ms for the effort command at control ticks, "
-                               f"{wait_ms[0]:.2f} ms between")
+        node.get_logger().info("a step (ms): " + ", ".join(f"{k} {1e3 * v / max(node.steps, 1):.2f}"
+                                                           for k, v in node.spent.items())
+                               + f"; waited for the effort command {wait_ms[1]:.2f} at control ticks, "
+                               f"{wait_ms[0]:.2f} between")
+        node.outbox.flush(timeout=5.0)
         time.sleep(0.5)  # let the last reliable messages go out
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -511,6 +524,7 @@ def main(args=None):
         stop.set()
         # a reset in progress (it waits for its latched messages to be acknowledged) ends first
         executor.shutdown(timeout_sec=6.0)
+        node.outbox.close()
         spinner.join(timeout=2.0)
         node.destroy_node()
         rclpy.try_shutdown()
