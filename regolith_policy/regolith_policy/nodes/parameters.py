@@ -1,15 +1,33 @@
-"""The policy and trainer nodes' parameter rules (regolith_sim.nodes.parameters)."""
+"""The policy and trainer nodes' parameter rules (regolith_ros.parameters)."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import os
 import sys
 
+from regolith_contract import panda
+from regolith_contract.actions import ActionScales
+from regolith_contract.observation import DEFAULT_CAMERAS, DEPTH_RANGE
 from regolith_osc_controller.nodes.parameters import ACTION_MAP, check_config, config_field
-from regolith_sim.nodes.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text,
-                                           anything, finite, frame, identifiers, integer, joint_names, message,
-                                           name, non_negative, positive, terrain, tool)
+from regolith_ros.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text, anything,
+                                     finite, frame, identifiers, integer, joint_names, message, name, non_negative,
+                                     positive)
+
+
+def _simulator_format(rule: str):
+    """The simulator's rule `rule` (regolith_sim.nodes.parameters: a tool's or a terrain's format),
+    imported when a value is checked: the policy node, which imports this module, loads no simulator."""
+    def check(value):
+        from regolith_sim.nodes import parameters
+        return getattr(parameters, rule).fn(value)
+    return check
+
+
+tool = Check(_simulator_format("tool"), "'' (a tool drawn per episode), 'specialist', 'seed:<n>' or a held-out "
+                                        "tool's name")
+terrain = Check(_simulator_format("terrain"), "'' (drawn from terrain_pool), 'flat' or 'seed:<n>' with n >= 0")
 
 AGENTS = ("scripted", "random", "dreamer")  # regolith_policy.agents.AGENT_KINDS (not imported: torch)
 MODES = Choice("ik", "osc-part", "adaptive")
@@ -39,6 +57,26 @@ def _check_policy(values: dict) -> None:
         path = values.get("checkpoint", "")
         if not path or not os.path.isfile(os.path.expanduser(path)):
             raise ParameterError("checkpoint", path, "agent 'dreamer' needs an existing checkpoint file")
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyNodeConfig(ActionScales):
+    """The policy node's parameters (config/policy.yaml): the action scales (the contract's, as the
+    controller's parameters of the same names), what builds observations and commands, and the agent's."""
+
+    mode: str = "adaptive"  # ik | osc-part | adaptive: the action's layout
+    control_rate_hz: float = 50.0  # the ticks it acts on
+    exact_ticks: bool = True  # stamps that are multiples of the period (lockstep); false: the first at or after
+    joint_names: tuple[str, ...] = panda.JOINT_NAMES
+    base_frame: str = panda.BASE_LINK  # the controller's frame (world = panda_link0)
+    agent: str = "scripted"  # scripted | random | dreamer
+    checkpoint: str = ""  # dreamer: policy.safetensors or a checkpoint
+    pile_center: tuple[float, ...] = (0.5, 0.0)  # scripted: where it digs (x, y, m)
+    pile_top: float = -0.118  # scripted: the pile's top (z, m)
+    seed: int = 0  # random and dreamer
+    cpu_low_precision: bool = True  # dreamer on a CPU: int8 weights for the large layers
+    cameras: tuple[str, ...] = DEFAULT_CAMERAS  # depth0, depth1, ... of a visual agent, in order
+    depth_range: tuple[float, ...] = DEPTH_RANGE  # m, of the agent's uint8 depth encoding
 
 
 POLICY = NodeRules("policy", {
