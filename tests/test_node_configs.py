@@ -7,13 +7,15 @@ a function that builds the node in this process). A node of another package is a
 
 from __future__ import annotations
 
+import types
 from pathlib import Path
+from unittest import mock
 
 import pytest
 import rclpy
 import yaml
 
-from regolith_ros.parameters import COMMON, config_values
+from regolith_ros.parameters import COMMON, config_values, flatten
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,9 +33,43 @@ def _policy():
     return PolicyNode, (PolicyNodeConfig,)
 
 
+def _simulator():
+    from regolith_sim.nodes import simulator
+    from regolith_sim.nodes.parameters import SimulatorConfig
+
+    def build():  # without its task (piles, MuJoCo): every parameter is declared before it
+        stand_in = types.SimpleNamespace(physics_per_control=5, dt_control=0.02)
+        with mock.patch.object(simulator, "ExcavationTask", lambda *args, **kwargs: stand_in):
+            return simulator.SimulatorNode()
+    return build, (SimulatorConfig,)
+
+
+def _depth_camera():
+    from regolith_sim.nodes import depth_camera
+    from regolith_sim.nodes.parameters import DepthCameraConfig
+
+    class Renderer:  # no Warp: the node's parameters are what is checked
+        device = "cpu"
+
+        def __init__(self, config, num_envs):
+            self.cameras = config.cameras
+
+        def render(self, *args):
+            pass
+
+    def build():
+        with mock.patch.object(depth_camera, "DepthRenderer", Renderer):
+            node = depth_camera.DepthCameraNode()
+        node.stop()  # its render thread
+        return node
+    return build, (DepthCameraConfig,)
+
+
 NODE_CONFIGS = {  # node -> (its yaml, the node's name in it, () -> (node class, config dataclasses))
     "controller": ("regolith_osc_controller/config/controller.yaml", "controller", _controller),
     "policy": ("regolith_policy/config/policy.yaml", "policy", _policy),
+    "simulator": ("regolith_sim/config/simulator.yaml", "simulator", _simulator),
+    "depth_camera": ("regolith_sim/config/depth_camera.yaml", "depth_camera", _depth_camera),
 }
 
 
@@ -41,7 +77,7 @@ NODE_CONFIGS = {  # node -> (its yaml, the node's name in it, () -> (node class,
 def test_declared_parameters_equal_the_config_and_the_yaml(node):
     path, name, load = NODE_CONFIGS[node]
     node_class, configs = load()
-    documented = yaml.safe_load((REPO / path).read_text())[name]["ros__parameters"]
+    documented = flatten(yaml.safe_load((REPO / path).read_text())[name]["ros__parameters"])
     defaults = {}
     for config in configs:
         values = config_values(config())

@@ -321,10 +321,17 @@ def declare(node, name: str, default, rules: NodeRules | None = None):
     return value
 
 
-def config_values(config) -> dict[str, Any]:
-    """A config dataclass's fields as ROS parameter values (tuples as lists), in field order."""
-    return {f.name: list(v) if isinstance(v := getattr(config, f.name), tuple) else v
-            for f in dataclasses.fields(config)}
+def config_values(config, prefix: str = "") -> dict[str, Any]:
+    """A config dataclass's fields as ROS parameter values (tuples as lists), in field order; a field
+    that is a dataclass itself gives dotted names (noise.seed), as a nested YAML mapping does."""
+    values = {}
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        if dataclasses.is_dataclass(v):
+            values.update(config_values(v, f"{prefix}{f.name}."))
+        else:
+            values[prefix + f.name] = list(v) if isinstance(v, tuple) else v
+    return values
 
 
 def build_config(config_type, values: Mapping[str, Any]):
@@ -333,7 +340,14 @@ def build_config(config_type, values: Mapping[str, Any]):
     if hasattr(config_type, "from_mapping"):
         return config_type.from_mapping(values)
     hints = typing.get_type_hints(config_type)
-    return config_type(**{k: tuple(v) if typing.get_origin(hints[k]) is tuple else v for k, v in values.items()})
+    nested: dict[str, dict] = {}
+    for key, value in values.items():
+        if "." in key:  # a field of a nested config (config_values' dotted names)
+            head, rest = key.split(".", 1)
+            nested.setdefault(head, {})[rest] = value
+    fields = {k: tuple(v) if typing.get_origin(hints[k]) is tuple else v for k, v in values.items() if "." not in k}
+    fields.update({head: build_config(hints[head], sub) for head, sub in nested.items()})
+    return config_type(**fields)
 
 
 def declare_config(node, config_type, rules: NodeRules | None = None, *, default=None):

@@ -1,11 +1,15 @@
-# The depth_camera node's parameters with their defaults (regolith_sim.render.RendererConfig and
-# default_cameras()). ros2 run regolith_sim depth_camera --ros-args --params-file <this file>
+# The depth_camera node's parameters: one-to-one regolith_sim.nodes.parameters.DepthCameraConfig's fields
+# at their defaults (nested mappings are its nested fields; tests/test_node_configs.py keeps the three
+# equal), which are regolith_sim.render.RendererConfig's and default_cameras()'.
+#   ros2 run regolith_sim depth_camera --ros-args --params-file <this file>
 depth_camera:
   ros__parameters:
     cameras: [front, side]          # one camera_<name>/depth/{image_raw,camera_info} pair each
     width: 128                      # pixels, shared by all cameras
     height: 128
     rate: 50.0                      # Hz of sim time: a frame per joint state crossing k / rate; 0: every state
+    cloud_wait: 0.0                 # wall s a frame may wait for its cloud (lockstep: config/graph.yaml)
+    resend_period: 1.0              # wall s without a joint state before the newest frame goes again; 0: never
     joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6,
                   panda_joint7]
     world_frame: world              # frame of regolith/points and terrain

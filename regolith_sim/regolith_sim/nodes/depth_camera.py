@@ -22,29 +22,26 @@ same topics instead.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import sys
 import threading
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from regolith_msgs.msg import Episode, Heightfield, ToolGeometry
-from regolith_sim import panda
-from regolith_sim.nodes.conversions import cloud_to_points, stamp_to_ns, tool_mesh_arrays
-from regolith_sim.nodes.parameters import DEPTH_CAMERA, declare, init
-from regolith_sim.render import CameraConfig, DepthRenderer, HeightField, NoiseConfig, RendererConfig, default_cameras
+from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
+from regolith_ros.run import run_node
+from regolith_ros.stamps import stamp_to_ns
+from regolith_sim.nodes.conversions import cloud_to_points, tool_mesh_arrays
+from regolith_sim.nodes.parameters import (DEPTH_CAMERA, CameraParameters, DepthCameraConfig, declare,
+                                           declare_config)
+from regolith_sim.render import CameraConfig, DepthRenderer, HeightField, NoiseConfig, RendererConfig
 
-STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-CLOUD_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-IMAGE_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOUD_READER_QOS = IMAGE_QOS  # reliable, keep last 5: more than the simulator's 2, room while rendering
 CLOUD_HISTORY = 16  # clouds kept to find the one that matches a joint state's stamp
 
 
@@ -84,24 +81,14 @@ def depth_image(depth: np.ndarray, stamp, frame_id: str) -> Image:
 class DepthCameraNode(Node):
     def __init__(self):
         super().__init__("depth_camera")
-        p = lambda name, default: declare(self, name, default, DEPTH_CAMERA)  # noqa: E731
-        self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
-        self.world_frame = p("world_frame", "world")
-        self.flange_frame = p("flange_frame", panda.FLANGE_LINK)
-        rate = float(p("rate", 50.0))
-        self.period_ns = round(1e9 / rate) if rate > 0 else 0
-        self.cloud_wait = float(p("cloud_wait", 0.0))
-        self.resend_period = float(p("resend_period", 1.0))
-        width, height = int(p("width", 128)), int(p("height", 128))
-        noise = NoiseConfig(depth_coefficient=float(p("noise.depth_coefficient", 0.0)),
-                            dropout=float(p("noise.dropout", 0.0)), seed=int(p("noise.seed", 0)))
-        config = RendererConfig(
-            cameras=self._camera_configs(list(p("cameras", [c.name for c in default_cameras()])), width, height),
-            particle_radius=float(p("particle_radius", RendererConfig.particle_radius)),
-            arm=bool(p("draw_arm", True)), pedestal=bool(p("pedestal", True)),
-            pedestal_height=float(p("pedestal_height", RendererConfig.pedestal_height)),
-            pedestal_half_width=float(p("pedestal_half_width", RendererConfig.pedestal_half_width)),
-            noise=noise, device=p("device", "") or None)
+        c = self.config = declare_config(self, DepthCameraConfig, DEPTH_CAMERA)
+        self.joint_names, self.world_frame, self.flange_frame = list(c.joint_names), c.world_frame, c.flange_frame
+        self.period_ns = round(1e9 / c.rate) if c.rate > 0 else 0
+        self.cloud_wait, self.resend_period = c.cloud_wait, c.resend_period
+        noise = NoiseConfig(depth_coefficient=c.noise.depth_coefficient, dropout=c.noise.dropout, seed=c.noise.seed)
+        config = RendererConfig(cameras=self._camera_configs(c), particle_radius=c.particle_radius, arm=c.draw_arm,
+                                pedestal=c.pedestal, pedestal_height=c.pedestal_height,
+                                pedestal_half_width=c.pedestal_half_width, noise=noise, device=c.device or None)
         self.renderer = DepthRenderer(config, num_envs=1)
         self.renderer.render()  # compiles (or loads) the kernels now, not on the first frame
 
@@ -123,7 +110,7 @@ class DepthCameraNode(Node):
             self._info_pubs.append(self.create_publisher(CameraInfo, f"camera_{cam.name}/depth/camera_info",
                                                          IMAGE_QOS))
         self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_QOS)
-        self.create_subscription(PointCloud2, "regolith/points", self._on_cloud, CLOUD_QOS)
+        self.create_subscription(PointCloud2, "regolith/points", self._on_cloud, CLOUD_READER_QOS)
         self.create_subscription(Heightfield, "terrain", self._on_terrain, LATCHED_QOS)
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
@@ -131,27 +118,33 @@ class DepthCameraNode(Node):
         self._worker = threading.Thread(target=self._render_loop, name="depth_render", daemon=True)
         self._worker.start()
 
-    def _camera_configs(self, names: list[str], width: int, height: int) -> tuple[CameraConfig, ...]:
-        """The `<name>.*` parameters of each camera: defaults from default_cameras() for its names;
-        any other camera must set its position and look_at."""
-        defaults = {c.name: c for c in default_cameras(width, height)}
+    def _camera_configs(self, c: DepthCameraConfig) -> tuple[CameraConfig, ...]:
+        """Each camera of c.cameras: the config's (front, side) or, for another name, its own
+        `<name>.*` parameters, declared here (position and look_at required)."""
         configs = []
-        for name in names:
-            base = defaults.get(name, CameraConfig(name=name))
-            values = {}
-            for key in ("position", "look_at", "up"):
-                required = name not in defaults and key != "up"
-                default = None if required else [float(v) for v in getattr(base, key)]
-                # any type: the rule checks it (and takes [1, 0, 0.5] for floats)
-                value = self.declare_parameter(f"{name}.{key}", default,
-                                               ParameterDescriptor(dynamic_typing=True)).value
-                if value is None:
-                    raise ValueError(f"camera {name!r} is not a default camera: set {name}.{key}")
-                values[key] = tuple(DEPTH_CAMERA.value(f"{name}.{key}", value))
-            for key in ("fov_deg", "near", "far", "fx", "fy", "cx", "cy"):
-                values[key] = declare(self, f"{name}.{key}", float(getattr(base, key)), DEPTH_CAMERA)
-            configs.append(CameraConfig(name=name, width=width, height=height, **values))
+        for name in c.cameras:
+            params = getattr(c, name, None)
+            if not isinstance(params, CameraParameters):
+                params = self._declare_camera(name)
+            configs.append(CameraConfig(name=name, width=c.width, height=c.height, **dataclasses.asdict(params)))
         return tuple(configs)
+
+    def _declare_camera(self, name: str) -> CameraParameters:
+        values = {}
+        for f in dataclasses.fields(CameraParameters):
+            if f.name in ("position", "look_at"):
+                # no default; any type: the rule checks it (and takes [1, 0, 0.5] for floats)
+                value = self.declare_parameter(f"{name}.{f.name}", None,
+                                               ParameterDescriptor(dynamic_typing=True, read_only=True)).value
+                if value is None:
+                    raise ValueError(f"camera {name!r} is not a default camera: set {name}.{f.name}")
+                values[f.name] = tuple(DEPTH_CAMERA.value(f"{name}.{f.name}", value))
+            else:
+                default = getattr(CameraParameters(), f.name)
+                value = declare(self, f"{name}.{f.name}", list(default) if isinstance(default, tuple) else default,
+                                DEPTH_CAMERA)
+                values[f.name] = tuple(value) if isinstance(default, tuple) else value
+        return CameraParameters(**values)
 
     # ------------------------------------------------------------------------------ input
     def _reject(self, what: str, err: Exception) -> None:
@@ -321,34 +314,22 @@ class DepthCameraNode(Node):
         self._worker.join(timeout=5.0)
 
 
-def main(args=None):
-    try:
-        init(args)
-    except ValueError as err:  # a missing --params-file, bad ROS arguments
-        print(f"[depth_camera] invalid parameters: {err}", file=sys.stderr, flush=True)
-        return 2
-    node = None
-    try:
-        try:
-            node = DepthCameraNode()
-        except ValueError as err:
-            print(f"[depth_camera] invalid parameters: {err}", file=sys.stderr, flush=True)
-            return 2
-        cams = ", ".join(f"{c.name} {c.width}x{c.height}" for c in node.renderer.cameras)
-        rate = f"{1e9 / node.period_ns:g} Hz of sim time" if node.period_ns else "every joint state"
-        node.get_logger().info(f"depth camera ready: {cams} on {node.renderer.device}, {rate}")
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.stop()
-            node.get_logger().info(f"done: {node.frames} frames, {node.skipped} skipped, "
-                                   f"{node.rejected} rejected inputs, {node.resent} frames sent again")
-            node.destroy_node()
-        rclpy.try_shutdown()
+def _ready(node: DepthCameraNode) -> None:
+    cams = ", ".join(f"{c.name} {c.width}x{c.height}" for c in node.renderer.cameras)
+    rate = f"{1e9 / node.period_ns:g} Hz of sim time" if node.period_ns else "every joint state"
+    node.get_logger().info(f"depth camera ready: {cams} on {node.renderer.device}, {rate}")
+
+
+def _stopped(node: DepthCameraNode, executor) -> None:
+    node.stop()
+    node.get_logger().info(f"done: {node.frames} frames, {node.skipped} skipped, "
+                           f"{node.rejected} rejected inputs, {node.resent} frames sent again")
+
+
+def main(args=None) -> int:
+    # rclpy's signal handling, as before: Ctrl-C ends the spin (the render thread checks the context)
+    return run_node(DepthCameraNode, args, name="depth_camera", on_ready=_ready, on_stop=_stopped,
+                    own_signals=False)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ step: the task's terms, all but the action-rate one, which the consumer that has
 adds), regolith/metrics, the latched episode (regolith_msgs/Episode: id, seed, start stamp, tool and
 terrain of the episode starting), and the latched geometry terrain (Heightfield) and tool/geometry
 (ToolGeometry, also what the controller and renderer use).
-Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md.
+Service reset_episode (regolith_msgs/ResetEpisode). See docs/interfaces.md. Parameters: the fields
+of regolith_sim.nodes.parameters.SimulatorConfig (config/simulator.yaml), read-only.
 
 Stepping (parameter `mode`):
 - lockstep (default): after publishing the state stamped t, the next physics step waits for the
@@ -31,7 +32,7 @@ and each episode starts one control period after the previous one's end, on a co
 from __future__ import annotations
 
 import dataclasses
-import signal
+import sys
 import threading
 import time
 
@@ -39,34 +40,25 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, PointCloud2
 
 from regolith_msgs.msg import Episode, ExcavationMetrics, Heightfield, JointEffortCommand, RewardTerms, ToolGeometry
 from regolith_msgs.srv import ResetEpisode
-from regolith_sim import panda
+from regolith_ros.qos import CLOUD_QOS, LATCHED_QOS, STATE_QOS
+from regolith_ros.run import run_node
+from regolith_ros.stamps import ns_to_stamp, stamp_to_ns
 from regolith_sim.effort_watchdog import EffortWatchdog, Transition
 from regolith_sim.granular import GranularConfig
 from regolith_sim.loop import ControlLoop, EpisodeClock, Every
+from regolith_sim.nodes.conversions import heightfield_msg, points_to_cloud, tool_geometry_msg
 from regolith_sim.nodes.outbox import Outbox
-from regolith_sim.nodes.conversions import (heightfield_msg, points_to_cloud, stamp_to_ns, tool_geometry_msg)
-from regolith_sim.nodes.parameters import SIMULATOR, declare, init
+from regolith_sim.nodes.parameters import SIMULATOR, SimulatorConfig, declare_config
 from regolith_sim.simulation import SimConfig
 from regolith_sim.task import METRIC_NAMES, SIM_REWARD_TERMS, ExcavationTask, TaskConfig, episode_seed
 
-STATE_QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CLOUD_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 HOLD_DAMPING_SHARE = 0.5  # of a joint's inertia per physics step: the hold's damping at most
-
-
-def ns_to_stamp(t_ns: int):
-    return rclpy.time.Time(nanoseconds=int(t_ns)).to_msg()
 
 
 class SimulatorNode(Node):
@@ -74,46 +66,18 @@ class SimulatorNode(Node):
         super().__init__("simulator")
         # every value checked by its rule (regolith_sim.nodes.parameters) as it is declared, before
         # the task is built and long before anything waits for the graph
-        p = lambda name, default: declare(self, name, default, SIMULATOR)  # noqa: E731
-        self.mode = p("mode", "lockstep")
-        self.real_time_factor = float(p("real_time_factor", 1.0))
-        self.command_timeout = float(p("command_timeout", 2.0))
-        self.hold_damping = float(p("hold_damping", 5.0))
-        # free_running: how old (sim s, and wall s since it came) an effort command may be to be applied;
-        # 25 physics steps: well past a loaded machine's answer times, a short drift on the last torque
-        self.effort_timeout = float(p("effort_timeout", 0.1))
-        self.joint_names = list(p("joint_names", list(panda.JOINT_NAMES)))
-        self.frame_id = p("frame_id", "world")
-        self.flange_frame = p("flange_frame", panda.FLANGE_LINK)
-        self.episodes_to_run = int(p("episodes", 0))  # 0: until shut down
-        self.seed = int(p("seed", 0))
-        self.tool_spec = p("tool", "")
-        self.terrain_spec = p("terrain", "")
-        self.cloud_period = 1.0 / float(p("pointcloud_rate", 50.0))
-        # lockstep: wait (wall s) for a controller to appear before the first step, and let latched
-        # messages (tool, terrain) arrive before an episode's first state
-        self.wait_for_controller = float(p("wait_for_controller", 30.0))
-        # ... and for this many joint_states subscribers (the graph launcher counts the enabled nodes
-        # that listen, recorder included, so that no node misses the first state)
-        self.wait_for_subscribers = int(p("wait_for_subscribers", 1))
-        self.wait_for_recorder = bool(p("wait_for_recorder", False))  # every topic matched at least once
-        self.recorder_node = p("recorder_node", "recorder")  # its name: it must listen to the others' topics too
-        self.wait_for_policy = bool(p("wait_for_policy", False))  # an osc_command writer (the bag's commands)
-        self.episode_start_delay = float(p("episode_start_delay", 0.3))
-        self.metrics_period = 1.0 / float(p("metrics_rate", 1.0))
-        granular = GranularConfig(particles_per_env=int(p("particles", 3000)),
-                                  substeps=int(p("substeps", GranularConfig.substeps)),
-                                  iterations=int(p("iterations", GranularConfig.iterations)))
-        device = p("device", "cpu") or None
-        task_config = TaskConfig(episode_duration=float(p("episode_duration", 15.0)),
-                                 terrain_pool=tuple(int(s) for s in p("terrain_pool", [0, 1, 2, 3])),
-                                 flat=bool(p("flat_terrain", False)),
-                                 randomize_material=bool(p("randomize_material", True)),
-                                 particle_term_interval=float(p("particle_term_interval", 2.0)))
-        sim_config = SimConfig(num_envs=1, physics_rate_hz=float(p("physics_rate_hz", 250.0)), granular=granular,
-                               device=device)
+        c = self.config = declare_config(self, SimulatorConfig, SIMULATOR)
+        self.mode, self.command_timeout, self.effort_timeout = c.mode, c.command_timeout, c.effort_timeout
+        self.joint_names, self.frame_id = list(c.joint_names), c.frame_id
+        self.cloud_period, self.metrics_period = 1.0 / c.pointcloud_rate, 1.0 / c.metrics_rate
+        granular = GranularConfig(particles_per_env=c.particles, substeps=c.substeps, iterations=c.iterations)
+        task_config = TaskConfig(episode_duration=c.episode_duration, terrain_pool=tuple(c.terrain_pool),
+                                 flat=c.flat_terrain, randomize_material=c.randomize_material,
+                                 particle_term_interval=c.particle_term_interval)
+        sim_config = SimConfig(num_envs=1, physics_rate_hz=c.physics_rate_hz, granular=granular,
+                               device=c.device or None)
         sim_config = dataclasses.replace(sim_config, arm=dataclasses.replace(
-            sim_config.arm, robot_compensates_gravity=bool(p("robot_compensates_gravity", True))))
+            sim_config.arm, robot_compensates_gravity=c.robot_compensates_gravity))
         self.task = ExcavationTask(task_config, sim_config,
                                    progress=lambda s: self.get_logger().info(s, throttle_duration_sec=2.0))
         self.loop = ControlLoop(self.task)
@@ -187,7 +151,7 @@ class SimulatorNode(Node):
         # tool geometry it latches would reach a controller that is not matched yet only as a late
         # joiner, which Fast DDS may deliver seconds later, after the first states were answered with
         # the default tool centre point (seen as a different first ee_pose in 1 of 6 graph starts).
-        if not self._started_up.wait(timeout=self.wait_for_controller + 5.0):
+        if not self._started_up.wait(timeout=self.config.wait_for_controller + 5.0):
             self.get_logger().warn("reset before the start-up wait ended: starting the episode anyway")
         with self._sim_lock:
             try:
@@ -227,7 +191,7 @@ class SimulatorNode(Node):
         terrain_grid = self.task.sim.granular.terrains[0]
         self.outbox.send(self.terrain_pub, heightfield_msg(terrain_grid.origin, terrain_grid.cell,
                                                            terrain_grid.heights, stamp, self.frame_id))
-        self.outbox.send(self.tool_pub, tool_geometry_msg(ep.tool, stamp, self.flange_frame))
+        self.outbox.send(self.tool_pub, tool_geometry_msg(ep.tool, stamp, self.config.flange_frame))
         # the new pile at the episode's first state, so that no camera shows the old one (clouds then
         # follow every cloud period of episode time, on control ticks when the period is a multiple)
         self.publish_cloud(stamp)
@@ -235,11 +199,11 @@ class SimulatorNode(Node):
         self.publish_status(stamp)
         # Lockstep determinism needs the controller to mount this tool before it answers the first
         # state: wait until every matched reader has the geometry, then give callbacks a moment.
-        self.outbox.flush()
+        self.outbox.flush(timeout=5.0)
         for pub in (self.episode_pub, self.tool_pub, self.terrain_pub):
             if not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0)):
                 self.get_logger().warn(f"{pub.topic_name}: not acknowledged by all readers within 5 s")
-        time.sleep(self.episode_start_delay)
+        time.sleep(self.config.episode_start_delay)
         self.get_logger().info(f"episode {info['episode_id']}: seed {info['seed']}, tool {info['tool']}, terrain "
                                f"{info['terrain']}, density {info['density']:.0f}, friction {info['friction']:.2f}, "
                                f"cohesion {info['cohesion']:.3f}, gravity {info['gravity']:.4f}")
@@ -313,7 +277,7 @@ class SimulatorNode(Node):
         physics step: an explicit -d qd torque on the light wrist (M_ii about 0.01 kg m^2) with d
         = 5 Nm s/rad would overshoot every step and shake it ever faster."""
         arm = self.task.sim.arms[0]
-        damping = np.minimum(self.hold_damping, HOLD_DAMPING_SHARE * np.diag(arm.mass_matrix) / self.task.sim.dt)
+        damping = np.minimum(self.config.hold_damping, HOLD_DAMPING_SHARE * np.diag(arm.mass_matrix) / self.task.sim.dt)
         hold = -damping * arm.qd
         return hold if self.task.sim_config.arm.robot_compensates_gravity else hold + arm.bias_torque
 
@@ -359,14 +323,14 @@ class SimulatorNode(Node):
         return self.hold_torque() if tau is None else tau
 
     def _wait_for_controller(self, stop: threading.Event) -> None:
-        deadline = time.monotonic() + self.wait_for_controller
+        deadline = time.monotonic() + self.config.wait_for_controller
         while time.monotonic() < deadline and not stop.is_set() and rclpy.ok():
             # matched (DDS-level) readers and writers, not just discovered ones: a message published
             # before its reader is matched is lost to it, and lockstep would wait for its answer
-            ready = (self.state_pub.get_subscription_count() >= self.wait_for_subscribers
+            ready = (self.state_pub.get_subscription_count() >= self.config.wait_for_subscribers
                      and self.effort_sub.get_publisher_count() > 0
-                     and (not self.wait_for_policy or self.count_publishers(self.command_topic) > 0))
-            if ready and self.wait_for_recorder:
+                     and (not self.config.wait_for_policy or self.count_publishers(self.command_topic) > 0))
+            if ready and self.config.wait_for_recorder:
                 ready = all(pub.get_subscription_count() > 0 for pub in
                             (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub, self.metrics_pub,
                              self.cloud_pub, self.status_pub))
@@ -377,25 +341,25 @@ class SimulatorNode(Node):
             if ready:
                 return
             time.sleep(0.05)
-        self.get_logger().warn(f"{self.count_subscribers('joint_states')} of {self.wait_for_subscribers} joint_states "
+        self.get_logger().warn(f"{self.count_subscribers('joint_states')} of {self.config.wait_for_subscribers} joint_states "
                                f"subscribers, {self.effort_sub.get_publisher_count()} controller(s) and "
                                f"{self.count_publishers(self.command_topic)} policies matched "
-                               + (f"(recorder '{self.recorder_node}' missing on: "
+                               + (f"(recorder '{self.config.recorder_node}' missing on: "
                                   f"{[t for t in self._recorded_topics() if not self._recorder_listens(t)]}) "
-                                  if self.wait_for_recorder else "")
-                               + f"within {self.wait_for_controller} s; starting anyway")
+                                  if self.config.wait_for_recorder else "")
+                               + f"within {self.config.wait_for_controller} s; starting anyway")
 
     def _recorded_topics(self) -> list[str]:
         topics = [self.clock_pub.topic_name, self.effort_sub.topic_name]
-        return topics + [self.command_topic] if self.wait_for_policy else topics
+        return topics + [self.command_topic] if self.config.wait_for_policy else topics
 
     def _recorder_listens(self, topic: str) -> bool:
-        return any(info.node_name == self.recorder_node for info in self.get_subscriptions_info_by_topic(topic))
+        return any(info.node_name == self.config.recorder_node for info in self.get_subscriptions_info_by_topic(topic))
 
     def _auto_seed(self) -> int:
         """The next episode's seed when no reset request names one: episode e of a run with base seed
         s gets episode_seed(s, 0, e), as in the in-process environment; s < 0 draws a fresh one."""
-        return -1 if self.seed < 0 else episode_seed(self.seed, 0, len(self.finished_episodes))
+        return -1 if self.config.seed < 0 else episode_seed(self.config.seed, 0, len(self.finished_episodes))
 
     def run(self, stop: threading.Event) -> None:
         self._stop = stop
@@ -405,8 +369,8 @@ class SimulatorNode(Node):
         self._started_up.set()
         with self._sim_lock:
             if not self.episode_info:  # a reset request may have started the first episode already
-                self.start_episode(self._auto_seed(), self.tool_spec, self.terrain_spec)
-        period = sim.dt / self.real_time_factor
+                self.start_episode(self._auto_seed(), self.config.tool, self.config.terrain)
+        period = sim.dt / self.config.real_time_factor
         next_wall = time.monotonic()
         while not stop.is_set() and rclpy.ok():
             with self._sim_lock:
@@ -440,7 +404,11 @@ class SimulatorNode(Node):
                 else:
                     next_wall = time.monotonic()  # fell behind: no burst to catch up
         self.publish_state()  # the final state, so nodes see the episode's end
-        self.outbox.flush()
+        self.outbox.flush(timeout=5.0)
+
+    def destroy_node(self):
+        self.outbox.close()  # what is queued goes out first
+        super().destroy_node()
 
     def _step(self, tau: np.ndarray) -> str:
         """One physics step and everything due after it; 'done' when the last episode has ended."""
@@ -469,66 +437,43 @@ class SimulatorNode(Node):
                 f"episode {metrics['episode_id']} done: volume {metrics['excavated_volume']:.4f} L, dust "
                 f"{metrics['dust']:.3f} (paper's reading {metrics['dust_paper']:.3f}), jerk "
                 f"{metrics['jerk_mean_squared']:.3f}")
-            if self.episodes_to_run and len(self.finished_episodes) >= self.episodes_to_run:
+            if self.config.episodes and len(self.finished_episodes) >= self.config.episodes:
                 return "done"
-            self.start_episode(self._auto_seed(), self.tool_spec, self.terrain_spec)
+            self.start_episode(self._auto_seed(), self.config.tool, self.config.terrain)
         elif self._metrics_due.due(episode_t):
             self.publish_metrics(stamp)
             self.publish_status(stamp)
         return "running"
 
 
-def main(args=None):
-    # Own signal handling, as the controller's and the policy's: rclpy's default handler shuts the
-    # context down at once, while this thread may be publishing or a reset callback still running
-    # (the simulator died with SIGSEGV on SIGINT once in a clean CI run). A stop request ends the
-    # physics loop at the next step; the context goes last.
-    try:
-        init(args, signal_handler_options=SignalHandlerOptions.NO)
-    except ValueError as err:  # a missing --params-file, bad ROS arguments
-        print(f"[simulator] invalid parameters: {err}", flush=True)
-        return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        node = SimulatorNode()
-    except ValueError as err:
-        print(f"[simulator] invalid parameters: {err}", flush=True)
-        rclpy.try_shutdown()
-        return 2
-    # A single-threaded executor: rclpy's multi-threaded one costs several ms per message, which
-    # lockstep pays twice per physics step.
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    rc = 0
-    try:
-        node.get_logger().info(f"simulating at {1 / node.task.sim.dt:.0f} Hz ({node.mode}), "
-                               f"{node.task.sim_config.granular.particles_per_env} particles")
-        node.run(stop)
-        node.get_logger().info(f"stopped after {node.steps} steps, {len(node.finished_episodes)} episodes, "
-                               f"{node.missed_commands} missed and {node.rejected_commands} rejected commands, "
-                               f"{node.watchdog.held_steps} steps held ({node.watchdog.holds} holds)")
-        wait_ms = 1e3 * node.waited / np.maximum(node.waited_steps, 1)
-        node.get_logger().info("a step (ms): " + ", ".join(f"{k} {1e3 * v / max(node.steps, 1):.2f}"
-                                                           for k, v in node.spent.items())
-                               + f"; waited for the effort command {wait_ms[1]:.2f} at control ticks, "
-                               f"{wait_ms[0]:.2f} between")
-        node.outbox.flush(timeout=5.0)
-        time.sleep(0.5)  # let the last reliable messages go out
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        stop.set()
-        # a reset in progress (it waits for its latched messages to be acknowledged) ends first
-        executor.shutdown(timeout_sec=6.0)
-        node.outbox.close()
-        spinner.join(timeout=2.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+def _run(node: SimulatorNode, executor, stop: threading.Event) -> int:
+    # The executor (effort commands, the reset service) on its own thread, the physics loop on this
+    # one; a single-threaded executor: rclpy's multi-threaded one costs several ms per message,
+    # which lockstep pays twice per physics step.
+    threading.Thread(target=executor.spin, daemon=True).start()
+    node.get_logger().info(f"simulating at {1 / node.task.sim.dt:.0f} Hz ({node.mode}), "
+                           f"{node.task.sim_config.granular.particles_per_env} particles")
+    node.run(stop)
+    node.get_logger().info(f"stopped after {node.steps} steps, {len(node.finished_episodes)} episodes, "
+                           f"{node.missed_commands} missed and {node.rejected_commands} rejected commands, "
+                           f"{node.watchdog.held_steps} steps held ({node.watchdog.holds} holds)")
+    wait_ms = 1e3 * node.waited / np.maximum(node.waited_steps, 1)
+    node.get_logger().info("a step (ms): " + ", ".join(f"{k} {1e3 * v / max(node.steps, 1):.2f}"
+                                                       for k, v in node.spent.items())
+                           + f"; waited for the effort command {wait_ms[1]:.2f} at control ticks, "
+                           f"{wait_ms[0]:.2f} between")
+    node.outbox.flush(timeout=5.0)
+    time.sleep(0.5)  # let the last reliable messages go out
+    return 0
+
+
+def main(args=None) -> int:
+    # Own signal handling (run_node's): rclpy's default handler shuts the context down at once, while
+    # the physics loop may be publishing or a reset callback still running (the simulator died with
+    # SIGSEGV on SIGINT once in a clean CI run). A stop request ends the loop at the next step; a
+    # reset in progress (it waits for its latched messages to be acknowledged) ends before the
+    # executor (shutdown_timeout), then the outbox publishes what is left.
+    return run_node(SimulatorNode, args, name="simulator", spin=_run, shutdown_timeout=6.0, stream=sys.stdout)
 
 
 if __name__ == "__main__":
