@@ -103,6 +103,7 @@ class SimulatorNode(Node):
 
         # every message goes out through one publishing thread, in order: off the stepping thread
         self.outbox = Outbox()
+        self._spinner: threading.Thread | None = None  # the executor's thread (main)
         self._lock = threading.Condition()
         self.watchdog = EffortWatchdog(self.effort_timeout if self.mode == "free_running" else self.command_timeout)
         self._answers: dict[int, np.ndarray] = {}
@@ -407,6 +408,10 @@ class SimulatorNode(Node):
         self.outbox.flush(timeout=5.0)
 
     def destroy_node(self):
+        # after run_node's executor.shutdown: its spinning thread ends before the node goes (a thread
+        # still in rclpy at exit aborts the process: "terminate called without an active exception")
+        if self._spinner is not None:
+            self._spinner.join(timeout=2.0)
         self.outbox.close()  # what is queued goes out first
         super().destroy_node()
 
@@ -450,7 +455,8 @@ def _run(node: SimulatorNode, executor, stop: threading.Event) -> int:
     # The executor (effort commands, the reset service) on its own thread, the physics loop on this
     # one; a single-threaded executor: rclpy's multi-threaded one costs several ms per message,
     # which lockstep pays twice per physics step.
-    threading.Thread(target=executor.spin, daemon=True).start()
+    node._spinner = threading.Thread(target=executor.spin, daemon=True)
+    node._spinner.start()
     node.get_logger().info(f"simulating at {1 / node.task.sim.dt:.0f} Hz ({node.mode}), "
                            f"{node.task.sim_config.granular.particles_per_env} particles")
     node.run(stop)
