@@ -123,6 +123,20 @@ def over_topics(duration: float, particles: int, iterations: int, full: bool, do
     return steps / wall, cores
 
 
+def cpu_model() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
+def commit() -> str:
+    out = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True).stdout.strip()
+    return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else "unknown"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the three variants")
@@ -139,6 +153,7 @@ def main() -> None:
                 "graph_full": lambda: over_topics(args.duration, args.particles, args.iterations, True, 73)}
     names = list(variants)
     rounds: list[dict] = []
+    load = [os.getloadavg()[0]]  # other work on the machine: the figures' noise
     for r in range(args.rounds):
         figures, cpu = {}, {}
         for name in names[r % len(names):] + names[:r % len(names)]:  # rotate the order: no variant always runs first
@@ -148,6 +163,7 @@ def main() -> None:
             if cores is not None:
                 cpu[name] = cores
                 print("            CPU over the episode (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in cores.items()))
+        load.append(os.getloadavg()[0])
         rounds.append({"steps_per_s": figures, "node_cpu_cores_during_episode": cpu,
                        "ratio_to_in_process": {k: figures[k] / figures["in_process"] for k in names[1:]}})
     median = {k: float(np.median([r["steps_per_s"][k] for r in rounds])) for k in names}
@@ -158,7 +174,8 @@ def main() -> None:
     print(f"graph / in-process (medians): core {ratios['graph_core']:.2f}, full {ratios['graph_full']:.2f}")
     args.out.write_text(json.dumps({
         "benchmark": "graph overhead", "date": datetime.date.today().isoformat(), "host": platform.node(),
-        "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "duration_sim_s": args.duration,
+        "cpu": cpu_model(), "cores": os.cpu_count(), "commit": commit(),
+        "load_average_1min": [round(x, 2) for x in load], "duration_sim_s": args.duration,
         "particles": args.particles, "iterations": args.iterations, "rounds": args.rounds,
         "steps_per_s_median": median, "steps_per_s_range": spread, "ratio_to_in_process": ratios,
         "per_round": rounds,
