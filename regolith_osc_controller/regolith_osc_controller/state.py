@@ -42,7 +42,7 @@ class JointOrder:
 class PoseHistory:
     """Tool poses (p, R) of recent joint states by stamp (ns): a command's displacement applies to the
     pose at its stamp (the observation it answers) when known. As many as a command may be old
-    (command_timeout + command_future_tolerance at the control rate), plus one."""
+    (command_timeout + command_future_tolerance at physics_rate_hz), plus one."""
 
     def __init__(self, length: int):
         self.length = int(length)
@@ -52,7 +52,7 @@ class PoseHistory:
     @classmethod
     def for_config(cls, config) -> "PoseHistory":
         return cls(max(1, int(math.ceil((config.command_timeout + config.command_future_tolerance)
-                                        * config.control_rate_hz)) + 1))
+                                        * config.physics_rate_hz)) + 1))
 
     def __contains__(self, t_ns: int) -> bool:
         return t_ns in self._poses

@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 
 from regolith_contract.actions import ACTION_SCALE_FIELDS
-from regolith_osc_controller.config import ConfigError, ControllerConfig
+from regolith_osc_controller.config import RENAMED, ConfigError, ControllerConfig
 from regolith_ros.parameters import Disallowed, Flag, NodeRules, ParameterError, positive
 
 ACTION_MAP = ACTION_SCALE_FIELDS  # the contract's action scales: the policy declares them too
@@ -38,7 +38,7 @@ def check_config(values: dict, names=FIELDS) -> None:
 @dataclasses.dataclass(frozen=True)
 class ControllerNodeConfig:
     """The controller node's own parameters, besides every ControllerConfig field (config/controller.yaml
-    holds both; the node's docstring says what they do)."""
+    holds both; docs/interfaces.md says what they do)."""
 
     follow_tool_geometry: bool = True  # the payload from the latched tool/geometry
     command_lockstep: bool = False  # a control tick's joint state waits for its command
@@ -54,4 +54,4 @@ CONTROLLER = NodeRules("controller", {
     "command_rate_hz": positive,
     "command_wait_timeout": positive,
     "command_resend_period": positive,
-}, check=check_config)
+}, check=check_config, renamed=RENAMED)
