@@ -55,3 +55,12 @@ def test_a_failing_publish_is_reported_and_the_rest_still_goes_out():
     assert box.flush(timeout=5.0)
     assert [str(e) for e in errors] == ["gone is gone"] and [m for _, m, _ in log] == [2]
     box.close()
+
+
+def test_unthreaded_it_publishes_at_once_on_the_callers_thread():
+    log = []
+    box = Outbox(threaded=False)
+    box.send(Recorder("state", log), 1)
+    assert [(n, m) for n, m, _ in log] == [("state", 1)] and log[0][2] == threading.current_thread().name
+    assert box.flush(timeout=0.0)
+    box.close()

@@ -101,8 +101,9 @@ class SimulatorNode(Node):
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         self.status_pub = self.create_publisher(DiagnosticArray, "diagnostics", STATE_QOS)
 
-        # every message goes out through one publishing thread, in order: off the stepping thread
-        self.outbox = Outbox()
+        # lockstep: every message goes out through one publishing thread, in order, off the stepping
+        # thread (free running publishes on it, nodes/outbox.py says why)
+        self.outbox = Outbox(threaded=self.mode == "lockstep")
         self._spinner: threading.Thread | None = None  # the executor's thread (main)
         self._lock = threading.Condition()
         self.watchdog = EffortWatchdog(self.effort_timeout if self.mode == "free_running" else self.command_timeout)
