@@ -21,7 +21,7 @@ COMMAND_QOS = _reliable(10)
 IMAGE_QOS = _reliable(5)
 # the particle cloud (the largest message: the newest two)
 CLOUD_QOS = _reliable(2)
-# what describes the current episode (tool, terrain): a late reader still gets the last one
+# what describes the current episode (its start, tool, terrain): a late reader still gets the last one
 LATCHED_QOS = _reliable(1, latched=True)
 
 TOPIC_QOS = {
@@ -34,6 +34,7 @@ TOPIC_QOS = {
     "/camera_<name>/depth/image_raw": IMAGE_QOS,
     "/camera_<name>/depth/camera_info": IMAGE_QOS,
     "/tool/geometry": LATCHED_QOS,
+    "/episode": LATCHED_QOS,
     "/terrain": LATCHED_QOS,
     "/regolith/points": CLOUD_QOS,
     "/tool/wrench": STATE_QOS,
