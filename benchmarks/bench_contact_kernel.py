@@ -38,8 +38,8 @@ sys.path.insert(0, str(ROOT / "regolith_sim"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import warp as wp  # noqa: E402
-
 from bench_granular import DT, make_solver  # noqa: E402
+
 from regolith_sim import granular  # noqa: E402
 from regolith_sim.granular import contacts  # noqa: E402
 

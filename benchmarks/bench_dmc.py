@@ -40,10 +40,10 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'regolith_policy'))   # runnable without the ROS workspace overlay
 
+from bench_dreamer import device_name  # noqa: E402
+
 from regolith_policy.dreamer import Space, Trainer, evaluate, make_config  # noqa: E402
 from regolith_policy.dreamer.trainer import read_scalars  # noqa: E402
-
-from bench_dreamer import device_name  # noqa: E402
 
 OFFICIAL = ROOT / 'benchmarks' / 'reference' / 'dmc_official_scores.json'
 

@@ -34,8 +34,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'regolith_policy'))   # runnable without the ROS workspace overlay
 
-from regolith_policy.dreamer import (PAPER_SPACES, Policy, Trainer, make_config,  # noqa: E402
-                                     memory_report, parameter_counts)
+from regolith_policy.dreamer import PAPER_SPACES, Policy, Trainer, make_config, memory_report, parameter_counts  # noqa: E402
 from regolith_policy.dreamer.agent import UPDATE_PHASES  # noqa: E402
 from regolith_policy.dreamer.int8 import cpu_flags  # noqa: E402
 
@@ -107,12 +106,12 @@ def latency(preset: str, space: dict, act_dim: int, device: torch.device, varian
     obs = env.reset()
     carry = policy.initial(1)
     t_start = time.perf_counter()
-    for i in range(warmup):
+    for _i in range(warmup):
         carry, action, _ = policy.policy(carry, obs, 'eval')
         obs = env.step(action)
     warm_s = time.perf_counter() - t_start
     times = []
-    for i in range(steps):
+    for _i in range(steps):
         obs = env.step(action)
         t0 = time.perf_counter()
         carry, action, _ = policy.policy(carry, obs, 'eval')   # returns numpy: includes the sync
@@ -258,6 +257,7 @@ def learn_check(device: torch.device, variant: str, steps: int) -> dict:
     tests/test_dreamer_learning.py (random target per episode), return before and after."""
     sys.path.insert(0, str(ROOT / 'tests'))
     from test_dreamer_learning import PointEnv
+
     from regolith_policy.dreamer import evaluate
     torch.manual_seed(0)
     cfg = make_config('debug', {**VARIANTS[variant], 'loss.horizon': 20})

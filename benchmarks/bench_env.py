@@ -37,6 +37,7 @@ for package in ("regolith_contract", "regolith_sim", "regolith_osc_controller", 
     sys.path.insert(0, str(ROOT / package))
 
 from machine import cpu_name  # noqa: E402
+
 from regolith_policy.env import EnvConfig, ExcavationEnv  # noqa: E402
 from regolith_sim.granular import GranularConfig  # noqa: E402
 from regolith_sim.simulation import SimConfig  # noqa: E402

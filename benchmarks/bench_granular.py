@@ -198,7 +198,8 @@ def profile(device: str, envs: int, particles: int, steps: int, substeps: int, i
     kernels = [{"name": name, "ms_per_step": t / steps, "launches_per_step": n / steps, "share": t / gpu_ms}
                for name, (t, n) in sorted(totals.items(), key=lambda kv: -kv[1][0])]
     for k in kernels[:12]:
-        print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  {k['launches_per_step']:5.1f}x  {k['name']}")
+        print(f"  {k['share'] * 100:5.1f}%  {k['ms_per_step']:7.3f} ms/step  "
+              f"{k['launches_per_step']:5.1f}x  {k['name']}")
     return {"scene": scene, "envs": envs, "particles_per_env": particles, "substeps": substeps,
             "iterations": iterations, "lists": lists, "neighbor_margin": margin, "neighbor_steps": list_steps,
             "spatial_sort": spatial_sort, "skip_quiet": solver.skip_quiet, "keep_resting_lists": keep_lists,
@@ -266,10 +267,12 @@ def main() -> None:
         print(f"{args.device} {scene:8s} {e:2d} env x {n:6d} particles, {args.substeps} substeps x {it} it, "
               f"{skin}: {r['steps_per_s']:8.1f} steps/s  {r['particle_substeps_per_s']:.3e} particle-substeps/s  "
               f"real-time factor {r['real_time_factor']:.3f}  ({r['listed_per_particle']:.1f} listed per particle, "
-              f"{r['lost_neighbors']} lost, {r['unlisted_contacts']} contacts unlisted in {r['unlisted_checked_steps']} steps, "
+              f"{r['lost_neighbors']} lost, {r['unlisted_contacts']} contacts unlisted in "
+              f"{r['unlisted_checked_steps']} steps, "
               f"{r['start_candidates_per_query']['grid']:.0f} candidates a query at the start "
               f"({r['start_candidates_per_query']['unaliased']:.0f} unaliased)"
-              + (f"; device alone {r['device_steps_per_s']:.1f} steps/s)" if r["device_steps_per_s"] else ")"), flush=True)
+              + (f"; device alone {r['device_steps_per_s']:.1f} steps/s)" if r["device_steps_per_s"] else ")"),
+              flush=True)
     profiles = []
     if args.profile and cuda:
         for e, sort, skip, keep in itertools.product(envs, args.spatial_sort, args.skip_quiet, args.keep_lists):

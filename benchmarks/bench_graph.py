@@ -27,7 +27,6 @@ import os
 import platform
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -96,7 +95,8 @@ def node_cpu_seconds(root_pid: int) -> dict[str, float]:
 def over_topics(duration: float, particles: int, iterations: int, full: bool, domain: int) -> tuple[float, dict]:
     """Steps per wall second of the episode, and each node's CPU use over it (cores)."""
     sets = {"simulator.particles": particles, "simulator.iterations": iterations,
-            "simulator.episode_duration": duration, "simulator.seed": 0, "recorder.output": f"/tmp/bench_graph_{domain}"}
+            "simulator.episode_duration": duration, "simulator.seed": 0,
+            "recorder.output": f"/tmp/bench_graph_{domain}"}
     if not full:
         sets.update({"depth_camera.enabled": "false", "recorder.enabled": "false"})
     cmd = ["ros2", "run", "regolith_bringup", "graph", str(GRAPH)]
@@ -162,15 +162,18 @@ def main() -> None:
                   f"(real-time factor {figures[name] / 250:.3f})", flush=True)
             if cores is not None:
                 cpu[name] = cores
-                print("            CPU over the episode (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in cores.items()))
+                print("            CPU over the episode (cores): "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in cores.items()))
         load.append(os.getloadavg()[0])
         rounds.append({"steps_per_s": figures, "node_cpu_cores_during_episode": cpu,
                        "ratio_to_in_process": {k: figures[k] / figures["in_process"] for k in names[1:]}})
     median = {k: float(np.median([r["steps_per_s"][k] for r in rounds])) for k in names}
     ratios = {k: median[k] / median["in_process"] for k in names[1:]}
-    spread = {k: [round(min(r["steps_per_s"][k] for r in rounds), 1), round(max(r["steps_per_s"][k] for r in rounds), 1)]
+    spread = {k: [round(min(r["steps_per_s"][k] for r in rounds), 1),
+                  round(max(r["steps_per_s"][k] for r in rounds), 1)]
               for k in names}
-    print("median steps/s: " + ", ".join(f"{k} {v:.1f} (range {spread[k][0]}-{spread[k][1]})" for k, v in median.items()))
+    print("median steps/s: "
+          + ", ".join(f"{k} {v:.1f} (range {spread[k][0]}-{spread[k][1]})" for k, v in median.items()))
     print(f"graph / in-process (medians): core {ratios['graph_core']:.2f}, full {ratios['graph_full']:.2f}")
     args.out.write_text(json.dumps({
         "benchmark": "graph overhead", "date": datetime.date.today().isoformat(), "host": platform.node(),

@@ -20,14 +20,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pinocchio as pin
-
-from regolith_sim import panda
-from regolith_sim.arm import ArmConfig, ArmPhysics
+from machine import cpu_name  # noqa: E402
 
 from regolith_osc_controller.actions import ACTION_DIM, parse_mode
 from regolith_osc_controller.config import default_config
 from regolith_osc_controller.osc import Controller
-from machine import cpu_name  # noqa: E402
+from regolith_sim import panda
+from regolith_sim.arm import ArmConfig, ArmPhysics
 
 RESULTS = Path(__file__).resolve().parent / "results" / "osc_cpu.json"
 VARIANTS = {

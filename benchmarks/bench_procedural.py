@@ -26,9 +26,9 @@ if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
 import numpy as np  # noqa: E402
+from machine import cpu_name  # noqa: E402
 
 from regolith_sim.procedural import mesh, scoop, terrain  # noqa: E402
-from machine import cpu_name  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "procedural_cpu.json"
 

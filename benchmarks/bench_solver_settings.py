@@ -48,10 +48,10 @@ def main(argv=None) -> int:
 
     import numpy as np
     import warp as wp
+    from test_granular import DT, flank_angle, flat_terrain
 
     from regolith_sim.granular import GranularConfig
     from regolith_sim.pile import PileConfig, settled_pile
-    from test_granular import DT, flank_angle, flat_terrain
 
     wp.config.quiet = True
     wp.set_device(args.device)
@@ -73,13 +73,15 @@ def main(argv=None) -> int:
             row["passes_test"] = bool(22.0 < row["angle_mu0.9"] < 50.0 and row["angle_mu0.9"] > row["angle_mu0.3"] + 5)
             rows.append(row)
             print(f"{label:8s} seed {seed}: {row['angle_mu0.3']:5.1f} deg at mu 0.3, {row['angle_mu0.9']:5.1f} at 0.9"
-                  f"  ({'passes' if row['passes_test'] else 'FAILS'} the test's bounds, {row['seconds']} s)", flush=True)
+                  f"  ({'passes' if row['passes_test'] else 'FAILS'} the test's bounds, {row['seconds']} s)",
+                  flush=True)
     summary = {}
     for text in labels:
         a = np.array([r["angle_mu0.9"] for r in rows if r["setting"] == text])
         summary[text] = {"angle_mu0.9_mean": round(float(a.mean()), 2), "angle_mu0.9_min": round(float(a.min()), 2),
                          "passes": sum(r["passes_test"] for r in rows if r["setting"] == text), "of": len(a)}
-    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"solver_settings_{args.device.split(':')[0]}.json"
+    out = (Path(args.out) if args.out
+           else ROOT / "benchmarks" / "results" / f"solver_settings_{args.device.split(':')[0]}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     result = {"benchmark": "angle of repose against solver settings", "date": datetime.datetime.now(
         datetime.timezone.utc).isoformat(timespec="seconds"), "device": wp.get_device(args.device).name,

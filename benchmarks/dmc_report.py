@@ -53,7 +53,8 @@ def main(argv=None) -> None:
     for task, by_variant in sorted(runs.items()):
         x, y = official_curves(task)
         lines += [f'## {task}', '', '| frames | official mean [min, max] | '
-                  + ' | '.join(f'{v} (seeds {",".join(str(e[0]) for e in by_variant[v])})' for v in variants if v in by_variant)
+                  + ' | '.join(f'{v} (seeds {",".join(str(e[0]) for e in by_variant[v])})'
+                               for v in variants if v in by_variant)
                   + ' |', '|---|---|' + '---|' * len(by_variant)]
         bins = {v: variant_bins(e, x) for v, e in by_variant.items()}
         last = max(max(b, default=0) for b in bins.values())
@@ -65,7 +66,8 @@ def main(argv=None) -> None:
                 if v not in bins:
                     continue
                 val = bins[v].get(xx)
-                flag = '' if val is None or y[:, i].min() <= val <= y[:, i].max() else (' (below)' if val < y[:, i].min() else ' (above)')
+                flag = ('' if val is None or y[:, i].min() <= val <= y[:, i].max()
+                        else (' (below)' if val < y[:, i].min() else ' (above)'))
                 cells.append('' if val is None else f'{val:.1f}{flag}')
             lines.append(f'| {int(xx / 1000)}K | {y[:, i].mean():.1f} [{y[:, i].min():.1f}, {y[:, i].max():.1f}] | '
                          + ' | '.join(cells) + ' |')

@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Regolith excavation maintainers",
     maintainer_email="maintainers@regolith-excavation.org",
-    description="Pinocchio operational space controller with per-step stiffness and damping (and the differential-IK baseline) for the Franka Panda, and its ROS 2 node.",
+    description=("Pinocchio operational space controller with per-step stiffness and damping "
+                 "(and the differential-IK baseline) for the Franka Panda, and its ROS 2 node."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

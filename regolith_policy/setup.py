@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Regolith excavation maintainers",
     maintainer_email="maintainers@regolith-excavation.org",
-    description="DreamerV3 in PyTorch, the excavation environment API, the scripted scooping baseline and the policy/trainer ROS 2 node.",
+    description=("DreamerV3 in PyTorch, the excavation environment API, the scripted scooping baseline "
+                 "and the policy/trainer ROS 2 node."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Regolith excavation maintainers",
     maintainer_email="maintainers@regolith-excavation.org",
-    description="The particle-terrain simulator: a MuJoCo Franka Panda with procedural tools digging granular regolith simulated with NVIDIA Warp, its depth-camera renderer, and their ROS 2 nodes.",
+    description=("The particle-terrain simulator: a MuJoCo Franka Panda with procedural tools digging granular "
+                 "regolith simulated with NVIDIA Warp, its depth-camera renderer, and their ROS 2 nodes."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -42,7 +42,8 @@ def watch_progress(duration: float, stop: threading.Event, final: dict) -> None:
 
     rclpy.init(args=["--ros-args", "-r", "__node:=_main_job_progress"])
     node = rclpy.create_node("_main_job_progress")
-    bar = tqdm(total=duration, unit="sim s", mininterval=1.0 if sys.stderr.isatty() else 10.0, bar_format="{l_bar}{bar}| {n:.2f}/{total:.1f} sim s [{elapsed}<{remaining}]")
+    bar = tqdm(total=duration, unit="sim s", mininterval=1.0 if sys.stderr.isatty() else 10.0,
+               bar_format="{l_bar}{bar}| {n:.2f}/{total:.1f} sim s [{elapsed}<{remaining}]")
     state = {"start": None, "t": 0.0}
 
     def on_clock(msg):
@@ -84,6 +85,7 @@ def summarize(bag: Path, out: Path) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from rclpy.serialization import deserialize_message
+
     from regolith_bringup.bag import BagReader
 
     series = {"ee": [], "wrench": [], "kp": [], "zeta": [], "reward": []}

@@ -111,6 +111,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     import torch  # after the argument check: --help stays fast
+
     from regolith_policy.dreamer import Trainer, make_config
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available()
                           else ("cpu" if args.device == "auto" else args.device))

@@ -21,10 +21,9 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import conftest
 import pytest
 import yaml
-
-import conftest
 from conftest import ProcessGroup
 
 ROS2 = shutil.which('ros2')
@@ -345,8 +344,8 @@ def test_play_reproduces_messages_at_rate_with_clock(recorded, ros_env, processe
     listener = processes.start([sys.executable, '-c', LISTENER, str(LISTENER_QUIET)], name='listener', env=env)
     processes.wait_for_output(listener, 'listening', 30)
     def sessions():
-        return [json.loads(l[len('RESULT '):]) for l in processes.output(listener).splitlines()
-                if l.startswith('RESULT ')]
+        return [json.loads(line[len('RESULT '):]) for line in processes.output(listener).splitlines()
+                if line.startswith('RESULT ')]
 
     results = []
     for extra in ([], ['--rate', '2', '--clock', '100']):
@@ -682,9 +681,10 @@ def test_writer_bag_is_read_by_independent_readers(tmp_path):
     import numpy as np
     from mcap_ros2.reader import read_ros2_messages
     from rclpy.serialization import deserialize_message
-    from regolith_msgs.msg import OscCommand as RclpyOsc
     from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from regolith_msgs.msg import OscCommand as RclpyOsc
 
     store = get_typestore(Stores.ROS2_JAZZY)
     osc_msg = Path(bag.schema.find_share_dir('regolith_msgs'), 'msg', 'OscCommand.msg')

@@ -52,7 +52,8 @@ def test_values_equal_the_old_implementations():
     got = {
         "proprio": digest(*[observation.proprio_observation(q[i], tau[i], tcp[i], R[i]) for i in range(64)]),
         "normalize": digest(panda.normalize_joint_positions(q)),
-        "depth": digest(observation.depth_observation(depth)) + digest(observation.depth_observation(depth, (0.1, 3.0))),
+        "depth": digest(observation.depth_observation(depth))
+        + digest(observation.depth_observation(depth, (0.1, 3.0))),
         "quaternions": digest(*[rotations.matrix_quaternion(r) for r in R])
         + digest(*[rotations.quaternion_matrix(rotations.matrix_quaternion(r)) for r in R]),
         "rotvec": digest(*[rotations.rotvec_to_quaternion(v) for v in tcp])

@@ -19,6 +19,7 @@ import time
 import numpy as np
 import rclpy
 from ament_index_python.packages import get_package_prefix
+from conftest import REPO_ROOT
 from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -29,8 +30,6 @@ from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.model import PandaModel
 from regolith_sim import panda
-
-from conftest import REPO_ROOT
 
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 DT_NS = 4_000_000
@@ -468,7 +467,8 @@ def test_hostile_stream_against_the_simulator(ros_env, processes):
         assert test.spin_until(lambda: speed() < 0.01, 10.0), speed()
         sim_time = stamp_ns(test.states[-1].header.stamp) * 1e-9
         assert sim_time > 0.5
-        print(f"hostile stream: {sent} commands, {len(efforts)} efforts, {sim_time:.2f} s sim time, drift {drift * 1e3:.3f} mm")
+        print(f"hostile stream: {sent} commands, {len(efforts)} efforts, {sim_time:.2f} s sim time, "
+              f"drift {drift * 1e3:.3f} mm")
     finally:
         test.close()
     assert processes.stop(ctl) == 0
@@ -484,6 +484,7 @@ def test_simulator_waits_for_the_recorder_on_the_other_nodes_topics(ros_env, pro
     from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import PointCloud2
+
     from regolith_msgs.msg import ExcavationMetrics, RewardTerms
 
     sim = processes.start([sys.executable, executable("regolith_sim", "simulator"), "--ros-args",

@@ -466,7 +466,7 @@ def test_files_the_dockerfile_runs_exist():
     assert entry[-1] == "/opt/regolith/entrypoint.sh"
 
     pins = pinned_requirements()
-    torch_lines = [l for l in REQUIREMENTS.read_text().splitlines() if re.match(r"^torch==", l)]
+    torch_lines = [line for line in REQUIREMENTS.read_text().splitlines() if re.match(r"^torch==", line)]
     assert len(torch_lines) == 1, "the Dockerfile installs the one `torch==` line of requirements/python.txt"
     for name in dockerfile_arg_default("PIP_EXCLUDE").split():
         assert name in pins, f"PIP_EXCLUDE names {name}, which requirements/python.txt does not pin"
@@ -561,7 +561,8 @@ def test_compose_network_domain_bags_and_gpu():
     networks = {tuple(s["networks"]) for s in services.values()}
     assert len(networks) == 1 and len(next(iter(networks))) == 1, "all services on one network"
     assert next(iter(networks))[0] in compose["networks"]
-    for key in ("ROS_DOMAIN_ID", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+    for key in ("ROS_DOMAIN_ID", "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         values = {s["environment"][key] for s in services.values()}
         assert len(values) == 1, f"{key} differs between services: {values}"
     # discovery crosses the containers (SUBNET) only on a network with no route off it

@@ -9,12 +9,30 @@ import numpy as np
 import pytest
 import torch
 
-from regolith_policy.dreamer import (PAPER_SPACES, Agent, CheckpointError, Replay, Space, Trainer,
-                                     lambda_return, load_policy, make_config, memory_report,
-                                     parameter_counts)
+from regolith_policy.dreamer import (
+    PAPER_SPACES,
+    Agent,
+    CheckpointError,
+    Replay,
+    Space,
+    Trainer,
+    lambda_return,
+    load_policy,
+    make_config,
+    memory_report,
+    parameter_counts,
+)
 from regolith_policy.dreamer.agent import ReturnNorm, percentiles
-from regolith_policy.dreamer.distributions import (BoundedNormal, OneHotDist, TwoHot, symexp,
-                                                   symlog, twohot_bins, twohot_encode, twohot_mean)
+from regolith_policy.dreamer.distributions import (
+    BoundedNormal,
+    OneHotDist,
+    TwoHot,
+    symexp,
+    symlog,
+    twohot_bins,
+    twohot_encode,
+    twohot_mean,
+)
 from regolith_policy.dreamer.networks import BlockLinear, Linear, RMSNorm
 from regolith_policy.dreamer.optim import LaProp, agc_factors
 from regolith_policy.dreamer.rssm import RSSM
@@ -502,7 +520,7 @@ def test_train_step_and_checkpoint_roundtrip(tmp_path):
     for a, b in zip(agent.modules.parameters(), other.modules.parameters()):
         assert torch.equal(a, b)
     assert torch.equal(agent.opt.count, other.opt.count)
-    for (pa, sa), (pb, sb) in zip(agent.opt.state.items(), other.opt.state.items()):
+    for (_pa, sa), (_pb, sb) in zip(agent.opt.state.items(), other.opt.state.items()):
         assert torch.equal(sa['nu'], sb['nu']) and torch.equal(sa['mu'], sb['mu'])
     assert torch.equal(agent.retnorm.hi, other.retnorm.hi)
 

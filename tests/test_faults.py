@@ -18,12 +18,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from test_controller_node import (
+    HOLD_INVALID,
+    QOS,
+    RosPeer,
+    assert_safe,
+    command,
+    executable,
+    stamp_ns,
+    start_controller,
+)
 
 from regolith_msgs.msg import OscCommand
 from regolith_sim import panda
-
-from test_controller_node import (HOLD_INVALID, QOS, RosPeer, assert_safe, command, executable, start_controller,
-                                  stamp_ns)
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "ros2_ws/src/regolith_bringup/config"
@@ -79,7 +86,8 @@ def test_a_free_running_robot_holds_when_its_controller_dies_and_hands_back(ros_
         assert ctl.poll() is None and sim.poll() is None, processes.dump()
         for msg in robot.efforts:
             assert_safe(msg)
-        assert any(m.status == HOLD_INVALID for m in robot.efforts), collections.Counter(m.status for m in robot.efforts)
+        assert any(m.status == HOLD_INVALID for m in robot.efforts), \
+            collections.Counter(m.status for m in robot.efforts)
         assert peak < 1.0, peak  # (valid 0.249 m commands in random directions among the garbage)
 
         # 2. Track: 3 cm along y re-sent at 50 Hz; the arm moves. Then the controller dies (SIGKILL).

@@ -6,8 +6,6 @@ depend on the procedural tool generator.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import warp as wp
@@ -377,7 +375,8 @@ def sample_grid(geometry: ToolGeometry, points):
     for dx in (0, 1):
         for dy in (0, 1):
             for dz in (0, 1):
-                w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) * (f[:, 2] if dz else 1 - f[:, 2])
+                w = ((f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1])
+                     * (f[:, 2] if dz else 1 - f[:, 2]))
                 acc += w * v[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
     out[inside] = acc
     return out
@@ -390,7 +389,8 @@ def expected_quiet(solver) -> np.ndarray:
     neighbors, own, extra = solver.neighbors.numpy(), solver.neighbor_count.numpy(), solver.extra_count.numpy()
     quiet = asleep.copy()
     for i in np.flatnonzero(asleep):
-        slots = list(range(own[i])) + [solver.config.max_neighbors + k for k in range(min(extra[i], solver.extra_slots))]
+        slots = list(range(own[i])) + [solver.config.max_neighbors + k
+                                       for k in range(min(extra[i], solver.extra_slots))]
         quiet[i] = all(asleep[neighbors[slot * n + i]] for slot in slots)
     return quiet
 
@@ -429,7 +429,8 @@ def test_quiet_particles_are_skipped_and_the_pile_rests_as_before(pile_cache, li
     apart = np.linalg.norm(skipping.positions() - solving.positions(), axis=-1)
     radius = GranularConfig.radius
     # (CPU: 0.003 and 0.015 radius)
-    assert np.percentile(apart, 99) < 0.02 * radius and apart.max() < 0.1 * radius, (np.percentile(apart, 99), apart.max())
+    assert np.percentile(apart, 99) < 0.02 * radius and apart.max() < 0.1 * radius, \
+        (np.percentile(apart, 99), apart.max())
 
 
 @pytest.mark.parametrize("lists", LISTS)

@@ -21,7 +21,8 @@ from regolith_bringup.bag import BagReader
 
 REPO = Path(__file__).resolve().parents[1]
 GRAPH = REPO / "ros2_ws/src/regolith_bringup/config/graph.yaml"
-SMALL = ["--set", "simulator.particles=300", "--set", "simulator.iterations=2", "--set", "simulator.episode_duration=1.0",
+SMALL = ["--set", "simulator.particles=300", "--set", "simulator.iterations=2",
+         "--set", "simulator.episode_duration=1.0",
          "--set", "simulator.pointcloud_rate=5.0", "--set", "depth_camera.enabled=false",
          "--set", "simulator.tool=specialist", "--set", "simulator.episode_start_delay=0.5"]
 

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from regolith_policy.dreamer import Agent, Space, int8, load_policy, make_config
-from regolith_policy.dreamer.policy import Policy
 from regolith_policy.dreamer.int8 import Int8BlockLinear, Int8Linear, _has_vnni, available, backend, quantize_int8_
 from regolith_policy.dreamer.networks import BlockLinear, Linear
+from regolith_policy.dreamer.policy import Policy
 
 torch.set_num_threads(1)
 pytestmark = pytest.mark.skipif(not available(), reason="no CPU int8 linear kernel in this torch")
@@ -200,7 +200,7 @@ def test_low_precision_policy_acts_eagerly_where_tracing_fails(monkeypatch):
 
     def tracer_warns(module, inputs, **kw):   # what data-dependent Python control flow makes it do
         warnings.warn('Converting a tensor to a Python boolean might cause the trace to be incorrect',
-                      torch.jit.TracerWarning)
+                      torch.jit.TracerWarning, stacklevel=2)
         return real_trace(module, inputs, **kw)
 
     monkeypatch.setattr(torch.jit, 'trace', tracer_warns)

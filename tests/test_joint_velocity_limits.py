@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_osc import RATE_STEP
 
 from regolith_osc_controller.actions import ACTION_DIM, Mode
 from regolith_osc_controller.config import default_config
 from regolith_osc_controller.osc import Controller, osc_torque
 from regolith_sim import panda
 from regolith_sim.arm import ArmConfig, ArmPhysics
-
-from test_osc import RATE_STEP
 
 PHYSICS_PER_COMMAND = 5  # 250 Hz control, 50 Hz commands
 
@@ -106,6 +105,7 @@ def test_the_saturation_caps_a_speed_not_a_push():
     moving = osc_torque(dyn.J, dyn.M, dyn.M_inv, error, twist, kp, kd, qd=qd, **limits)
     unlimited = osc_torque(dyn.J, dyn.M, dyn.M_inv, error, twist, kp, kd)
     lam = np.linalg.inv(dyn.J @ dyn.M_inv @ dyn.J.T)
-    task = lambda tau: np.linalg.solve(lam, np.linalg.pinv(dyn.J.T) @ tau)  # the task acceleration asked for
+    def task(tau):  # the task acceleration asked for
+        return np.linalg.solve(lam, np.linalg.pinv(dyn.J.T) @ tau)
     assert task(unlimited)[0] > 20.0  # without: still 25 m/s^2 forward at 1.7 m/s
     assert task(moving)[0] <= 1e-6  # with: none (and braking as the joint speeds would pass their share)

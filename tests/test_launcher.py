@@ -118,7 +118,8 @@ def test_the_shipped_graphs_pass_the_checks(tmp_path):
     from regolith_bringup.launcher import check_parameters
     check_parameters(load_config(CONFIG / "graph.yaml"))
     (tmp_path / "policy.safetensors").write_bytes(b"")  # visual.yaml's agent needs one (README)
-    check_parameters(load_config(CONFIG / "visual.yaml", {"policy": {"checkpoint": str(tmp_path / "policy.safetensors")}}))
+    check_parameters(load_config(CONFIG / "visual.yaml",
+                                 {"policy": {"checkpoint": str(tmp_path / "policy.safetensors")}}))
     for name in ("train.yaml", "train_visual.yaml"):
         check_parameters(load_config(CONFIG / name, {"trainer": {"logdir": "runs/x"}}))
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from regolith_msgs.msg import (ExcavationMetrics, JointEffortCommand, OscCommand, RewardTerms)
+from regolith_msgs.msg import ExcavationMetrics, JointEffortCommand, OscCommand, RewardTerms
 from regolith_msgs.srv import ResetEpisode
 
 

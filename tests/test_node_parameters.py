@@ -20,12 +20,12 @@ import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from test_controller_node import executable
 
 from regolith_bringup.launcher import NODE_RULES
 from regolith_osc_controller.nodes.parameters import config_field
 from regolith_policy.nodes import parameters as policy_parameters
 from regolith_sim.nodes import parameters as P
-from test_controller_node import executable
 
 
 def table(package, exe):
@@ -298,7 +298,7 @@ PROCESS_CASES = [
 def test_nodes_refuse_bad_parameters_with_exit_2_and_one_line(ros_env):
     started = time.monotonic()
     procs = [(case, start(*case[:3], env=ros_env)) for case in PROCESS_CASES]
-    for (package, exe, param, expected), proc in procs:
+    for (_package, exe, param, expected), proc in procs:
         out, _ = proc.communicate(timeout=120)
         assert proc.returncode == 2, (exe, param, out)
         assert expected in out and "Traceback" not in out, (exe, param, out)

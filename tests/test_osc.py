@@ -17,15 +17,24 @@ import pinocchio as pin
 import pytest
 import yaml
 
-from regolith_sim import panda
-from regolith_sim.arm import LUNAR_GRAVITY, ArmConfig, ArmPhysics, ToolBody
-
-from regolith_osc_controller import actions, config as config_module
+from regolith_osc_controller import actions
+from regolith_osc_controller import config as config_module
 from regolith_osc_controller.actions import ACTION_DIM, Mode, action_layout, action_to_command, command_to_action
 from regolith_osc_controller.config import ConfigError, ControllerConfig, default_config
 from regolith_osc_controller.model import PandaModel
-from regolith_osc_controller.osc import (CommandError, Controller, StateError, Status, damped_inverse,
-                                         dls_pinv, matrix_quaternion, osc_torque, quaternion_matrix)
+from regolith_osc_controller.osc import (
+    CommandError,
+    Controller,
+    StateError,
+    Status,
+    damped_inverse,
+    dls_pinv,
+    matrix_quaternion,
+    osc_torque,
+    quaternion_matrix,
+)
+from regolith_sim import panda
+from regolith_sim.arm import LUNAR_GRAVITY, ArmConfig, ArmPhysics, ToolBody
 
 REPO = Path(__file__).resolve().parents[1]
 DT = 1.0 / 250.0

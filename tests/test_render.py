@@ -20,8 +20,16 @@ import numpy as np
 import pytest
 
 from regolith_sim import panda
-from regolith_sim.render import (Camera, CameraConfig, DepthRenderer, HeightField, NoiseConfig, RendererConfig,
-                                 box_mesh, default_cameras)
+from regolith_sim.render import (
+    Camera,
+    CameraConfig,
+    DepthRenderer,
+    HeightField,
+    NoiseConfig,
+    RendererConfig,
+    box_mesh,
+    default_cameras,
+)
 
 HERE = Path(__file__).resolve()
 
@@ -416,6 +424,7 @@ def mujoco_scene(seed: int = 0):
 
 def build_mujoco(q, tool, terrain, particles, cameras):
     import mujoco
+
     from regolith_sim.arm import ArmConfig, ArmPhysics
     spec = ArmPhysics(ArmConfig(floor=False), tool=tool.to_tool_body()).spec
     terrain.to_mujoco_hfield().add_to_spec(spec)

@@ -61,8 +61,9 @@ def test_gym_api_through_the_graph_is_deterministic(ros_env, processes, tmp_path
     graph = processes.start(cmd, name="graph", env=env)
     client = subprocess.run([sys.executable, "-c", CLIENT, str(STEPS)], env=env, capture_output=True, text=True,
                             timeout=400)
-    lines = [l for l in client.stdout.splitlines() if l.startswith("RESULT ")]
-    assert client.returncode == 0 and lines, client.stdout[-3000:] + client.stderr[-3000:] + processes.output(graph)[-3000:]
+    lines = [line for line in client.stdout.splitlines() if line.startswith("RESULT ")]
+    assert client.returncode == 0 and lines, \
+        client.stdout[-3000:] + client.stderr[-3000:] + processes.output(graph)[-3000:]
     a, b = json.loads(lines[0][len("RESULT "):])
     for run in (a, b):
         assert run["is_first"] == [True]

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import dataclasses
 
+from regolith_ros.parameters import config_values
 from regolith_sim.granular import GranularConfig
 from regolith_sim.nodes.parameters import DEPTH_CAMERA, SIMULATOR, DepthCameraConfig, SimulatorConfig
 from regolith_sim.render import RendererConfig, default_cameras
 from regolith_sim.simulation import SimConfig
 from regolith_sim.task import TaskConfig
-from regolith_ros.parameters import config_values
 
 
 def test_simulator_defaults_are_the_cores():

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from conftest import private_regolith_cache
 
-from regolith_policy.env import EnvConfig, ExcavationEnv
+from regolith_osc_controller.config import ControllerConfig
 from regolith_policy.agents import ScriptedAgent
+from regolith_policy.env import EnvConfig, ExcavationEnv
 from regolith_sim import panda
+from regolith_sim import task as task_mod
 from regolith_sim.granular import GranularConfig
 from regolith_sim.simulation import SimConfig
-from regolith_osc_controller.config import ControllerConfig
-from regolith_sim import task as task_mod
 from regolith_sim.task import OBSERVATION_SIZE, REWARD_TERMS, TaskConfig, proprio_observation
 
 

@@ -78,7 +78,7 @@ def test_rocks_are_bumps(terrains):
     terrain = terrains[1]
     assert len(terrain.rocks) > 10
     bumps = 0
-    for x, y, a, b, yaw, height in terrain.rocks:
+    for x, y, a, _b, _yaw, height in terrain.rocks:
         top = terrain.height_at(np.array([x, y]))
         around = terrain.height_at(np.array([[x + 2.5 * a, y], [x - 2.5 * a, y],
                                              [x, y + 2.5 * a], [x, y - 2.5 * a]]))

@@ -36,7 +36,6 @@ import enum
 import numpy as np
 
 
-
 class Mode(enum.IntEnum):
     """Action modes; the values equal regolith_msgs/OscCommand's MODE_* constants."""
 

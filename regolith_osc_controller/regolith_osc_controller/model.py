@@ -14,7 +14,6 @@ import numpy as np
 import pinocchio as pin
 
 from regolith_contract import panda
-
 from regolith_osc_controller.config import ControllerConfig
 
 TCP_FRAME = "tcp"

@@ -41,12 +41,10 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from regolith_osc_controller.actions import (ACTION_DIM, Mode, UnknownMode, action_to_command,
-                                             parse_mode)
 from regolith_contract.rotations import matrix_quaternion, quaternion_matrix  # noqa: F401 (re-exported)
+from regolith_osc_controller.actions import ACTION_DIM, Mode, UnknownMode, action_to_command, parse_mode
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.model import Dynamics, PandaModel
-
 
 # The joint velocity guard: the share of the torque rate limit it counts on for braking (the rest
 # is left to the coupling of the joints through M, which the per-joint bound ignores), and the

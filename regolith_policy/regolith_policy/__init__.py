@@ -1,1 +1,2 @@
-"""DreamerV3 in PyTorch, the excavation environment API, the scripted scooping baseline and the policy/trainer ROS 2 node."""
+"""DreamerV3 in PyTorch, the excavation environment API, the scripted scooping baseline and the policy/trainer
+ROS 2 node."""

@@ -11,8 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from regolith_policy.interface import (Agent, AgentObservation, CheckpointError, NonFiniteAction,  # noqa: F401
-                                       finite_action)
+from regolith_policy.interface import Agent, AgentObservation, CheckpointError, NonFiniteAction, finite_action  # noqa: F401
 from regolith_policy.scripted import ScriptedConfig, ScriptedScooper
 
 

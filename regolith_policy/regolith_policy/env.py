@@ -28,8 +28,15 @@ from regolith_sim.loop import ControlLoop
 from regolith_sim.render.observation import DEPTH_RANGE, depth_observation
 from regolith_sim.render.renderer import RendererConfig
 from regolith_sim.simulation import SimConfig
-from regolith_sim.task import (OBSERVATION_SIZE, REWARD_TERMS, ActionRate, ExcavationTask, TaskConfig, episode_seed,
-                               with_action_rate)
+from regolith_sim.task import (
+    OBSERVATION_SIZE,
+    REWARD_TERMS,
+    ActionRate,
+    ExcavationTask,
+    TaskConfig,
+    episode_seed,
+    with_action_rate,
+)
 
 
 def observation_space(cameras=()):
@@ -162,7 +169,8 @@ class ExcavationEnv:
         if actions.shape[1] != self.action_dim:
             raise ValueError(f"{self.mode.label} actions have {self.action_dim} values, got {actions.shape[1]}")
         if not np.isfinite(actions).all():  # before anything moves: nothing is half done
-            raise ValueError(f"non-finite actions in environments {np.flatnonzero(~np.isfinite(actions).all(1)).tolist()}")
+            raise ValueError("non-finite actions in environments "
+                             f"{np.flatnonzero(~np.isfinite(actions).all(1)).tolist()}")
         firsts = self._needs_reset.copy()
         for env in np.flatnonzero(firsts):
             self._reset_env(env)

@@ -182,7 +182,8 @@ class ScriptedScooper:
             self.phase = Phase(self.phase + 1)
             self.phase_start = t
             dp, dr = self._errors(position, rotation)
-        step = {Phase.DRAG: cfg.drag_step, Phase.CURL: cfg.curl_step, Phase.LIFT: cfg.lift_step}.get(self.phase, cfg.max_step)
+        step = {Phase.DRAG: cfg.drag_step, Phase.CURL: cfg.curl_step,
+                Phase.LIFT: cfg.lift_step}.get(self.phase, cfg.max_step)
         turn = np.linalg.norm(dr)
         if turn > step * cfg.rotation_scale:  # clipped by norm: the turn keeps its axis
             dr = dr * (step * cfg.rotation_scale / turn)

@@ -78,7 +78,8 @@ class Number:
         return text + (f" ({self.note})" if self.note else "")
 
     def __call__(self, value):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.integer and not isinstance(value, int)):
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or (self.integer and not isinstance(value, int))):
             raise Disallowed(self.allowed)
         value = value if self.integer else float(value)
         ok = math.isfinite(value)

@@ -66,8 +66,15 @@ from regolith_sim import panda
 from regolith_sim.granular import TerrainGrid, ToolGeometry
 from regolith_sim.loop import physics_per_control
 from regolith_sim.pile import PileConfig, cache_dir, settled_pile
-from regolith_sim.procedural import (TRAINING_SEEDS, Terrain, Tool, flat_terrain, terrain_from_seed, tool_by_name,
-                                     tool_from_seed)
+from regolith_sim.procedural import (
+    TRAINING_SEEDS,
+    Terrain,
+    Tool,
+    flat_terrain,
+    terrain_from_seed,
+    tool_by_name,
+    tool_from_seed,
+)
 from regolith_sim.simulation import EnvTool, ExcavationSim, SimConfig
 
 TRAINING_TOOL_SEEDS = TRAINING_SEEDS.stop  # tools of the training distribution: tool_from_seed(0 .. stop - 1)

@@ -1,6 +1,7 @@
 """The controller node's parameter rules (regolith_ros.parameters): every ControllerConfig
 field, checked by the config itself (types, lengths, ranges, and together: kp_min <= kp_max, ...),
-plus the node's own lockstep parameters (ControllerNodeConfig). ACTION_MAP names the fields that map actions to commands,
+plus the node's own lockstep parameters (ControllerNodeConfig). ACTION_MAP names the fields that map actions to
+commands,
 which the policy node declares too."""
 
 from __future__ import annotations

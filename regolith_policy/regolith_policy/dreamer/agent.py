@@ -121,7 +121,8 @@ class Agent(Policy):
         self._metric_names: list[str] | None = None
 
     def parameter_counts(self) -> dict[str, int]:
-        n = lambda m: sum(p.numel() for p in m.parameters())
+        def n(m):
+            return sum(p.numel() for p in m.parameters())
         counts = super().parameter_counts()
         counts.update({'decoder': n(self.dec), 'reward': n(self.rew), 'continue': n(self.con),
                        'critic': n(self.critic)})

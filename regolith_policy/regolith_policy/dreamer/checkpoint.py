@@ -23,7 +23,7 @@ class CheckpointError(ValueError):
 
 
 def write_checkpoint(path, tensors: dict, policy, kind: str, extra: dict | None = None) -> Path:
-    from safetensors.torch import save_file   # imported here: acting/benchmarks don't need it
+    from safetensors.torch import save_file  # imported here: acting/benchmarks don't need it
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {

@@ -48,7 +48,8 @@ from .networks import BlockLinear
 def backend() -> str | None:
     """The int8 kernel this PyTorch build and CPU have: "fbgemm", "int8pack" or None."""
     try:
-        if 'x86' in torch.backends.quantized.supported_engines or 'fbgemm' in torch.backends.quantized.supported_engines:
+        if ('x86' in torch.backends.quantized.supported_engines
+                or 'fbgemm' in torch.backends.quantized.supported_engines):
             _fbgemm_linear(torch.zeros(1, 64), _fbgemm_pack(torch.zeros(8, 64), None), True)
             return 'fbgemm'
     except (RuntimeError, NotImplementedError, AttributeError):
@@ -159,8 +160,8 @@ class Int8BlockLinear(nn.Module):
 
     def __init__(self, layer: BlockLinear):
         super().__init__()
-        G, _, O = layer.weight.shape
-        bias = layer.bias.detach().float().reshape(G, O)
+        G, _, block_out = layer.weight.shape
+        bias = layer.bias.detach().float().reshape(G, block_out)
         self.block_layers = nn.ModuleList(Int8Linear(layer.weight[g].t(), bias[g]) for g in range(G))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -189,7 +189,8 @@ class Policy:
                 deter, stoch, action, packed = self._graphs[key](*inputs)
                 return {'deter': deter, 'stoch': stoch, 'action': action, 'packed': packed}
             except RuntimeError as e:   # e.g. TorchScript's optimizing second run
-                warnings.warn(f'low-precision policy: its traced step failed, acting eagerly ({e})', RuntimeWarning)
+                warnings.warn(f'low-precision policy: its traced step failed, acting eagerly ({e})', RuntimeWarning,
+                              stacklevel=2)
                 self._graphs[key] = None
         return self._policy_step(carry, obs, mode == 'train')
 
@@ -208,11 +209,13 @@ class Policy:
                 raise RuntimeError(f'the tracer warned: {frozen[0]}')
             return traced
         except (RuntimeError, AttributeError, TypeError) as e:
-            warnings.warn(f'low-precision policy: tracing its step failed, acting eagerly ({e})', RuntimeWarning)
+            warnings.warn(f'low-precision policy: tracing its step failed, acting eagerly ({e})', RuntimeWarning,
+                          stacklevel=2)
             return None
 
     def parameter_counts(self) -> dict[str, int]:
-        n = lambda m: sum(p.numel() for p in m.parameters())
+        def n(m):
+            return sum(p.numel() for p in m.parameters())
         dyn = self.net.dyn
         prior = n(dyn.prior_blocks) + n(dyn.prior_logits) if dyn.has_prior else 0
         return {'encoder': n(self.net.enc), 'rssm': n(dyn) - prior, 'prior': prior,

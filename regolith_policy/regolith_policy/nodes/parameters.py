@@ -11,9 +11,26 @@ from regolith_contract import panda
 from regolith_contract.actions import ActionScales
 from regolith_contract.observation import DEFAULT_CAMERAS, DEPTH_RANGE
 from regolith_osc_controller.nodes.parameters import ACTION_MAP, check_config, config_field
-from regolith_ros.parameters import (Check, Choice, Flag, Items, Number, NodeRules, ParameterError, Text, anything,
-                                     finite, frame, identifiers, integer, joint_names, message, name, non_negative,
-                                     positive)
+from regolith_ros.parameters import (
+    Check,
+    Choice,
+    Flag,
+    Items,
+    NodeRules,
+    Number,
+    ParameterError,
+    Text,
+    anything,
+    finite,
+    frame,
+    identifiers,
+    integer,
+    joint_names,
+    message,
+    name,
+    non_negative,
+    positive,
+)
 
 
 def _simulator_format(rule: str):

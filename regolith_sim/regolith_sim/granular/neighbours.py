@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from regolith_sim.granular.grid import _CellGrid, _cell_coord, _cell_index, _gather_particles
+from regolith_sim.granular.grid import _cell_coord, _cell_index, _CellGrid, _gather_particles
 
 # this file's kernels and functions join the package's one Warp module (see __init__)
 MODULE = __package__
@@ -237,7 +237,8 @@ class NeighbourLists:
         """The neighbour lists' buffers and bookkeeping, the cell grid and the spatial sort's buffers."""
         config, dev, num_envs = self.config, self.device, self.num_envs
         if config.neighbor_rebuild not in ("auto", "always", "adaptive"):
-            raise ValueError(f"neighbor_rebuild must be 'auto', 'always' or 'adaptive', got {config.neighbor_rebuild!r}")
+            raise ValueError("neighbor_rebuild must be 'auto', 'always' or 'adaptive', "
+                             f"got {config.neighbor_rebuild!r}")
         if int(config.neighbor_steps) != config.neighbor_steps or config.neighbor_steps < 1:
             raise ValueError(f"neighbor_steps must be an integer >= 1, got {config.neighbor_steps!r}")
         self.adaptive_lists = config.neighbor_rebuild == "adaptive" or (

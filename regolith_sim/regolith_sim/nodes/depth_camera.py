@@ -10,7 +10,8 @@ frame is due for every joint state whose stamp reaches the next multiple of 1/ra
 joint state); it shows the newest particle cloud not newer than that joint state. With cloud_wait > 0
 wall seconds (config/graph.yaml) it first waits up to that long until that cloud is known: one stamped
 with the state or any later one has come (the simulator publishes them in stamp order), so that a
-lockstep frame is the same whatever arrives first, the state or its cloud. When no joint state has come for resend_period wall seconds
+lockstep frame is the same whatever arrives first, the state or its cloud. When no joint state has come for
+resend_period wall seconds
 (a lockstep graph waiting, perhaps for a frame that a reader not yet matched at start-up missed), the
 newest frame is published again, unchanged. Rendering runs on
 its own thread: when it falls behind, it renders the newest due state and skips the ones in between,
@@ -37,8 +38,7 @@ from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
 from regolith_ros.stamps import stamp_to_ns
 from regolith_sim.nodes.conversions import cloud_to_points, tool_mesh_arrays
-from regolith_sim.nodes.parameters import (DEPTH_CAMERA, CameraParameters, DepthCameraConfig, declare,
-                                           declare_config)
+from regolith_sim.nodes.parameters import DEPTH_CAMERA, CameraParameters, DepthCameraConfig, declare, declare_config
 from regolith_sim.render import CameraConfig, DepthRenderer, HeightField, NoiseConfig, RendererConfig
 
 CLOUD_READER_QOS = IMAGE_QOS  # reliable, keep last 5: more than the simulator's 2, room while rendering

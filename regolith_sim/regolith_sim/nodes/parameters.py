@@ -15,12 +15,39 @@ import dataclasses
 import re
 
 from regolith_contract.panda import FLANGE_LINK, JOINT_NAMES
-
-from regolith_ros.parameters import (COMMON, Check, Choice, Disallowed, Flag, Items, NodeRules,  # noqa: F401
-                                     Number, ParameterError, Text, anything, config_values, count,
-                                     declare, declare_config, device, finite, flatten, frame, identifiers,
-                                     init, integer, joint_names, message, name, new_directory, non_negative,
-                                     positive, regex, show, vector3)
+from regolith_ros.parameters import (  # noqa: F401
+    COMMON,
+    Check,
+    Choice,
+    Disallowed,
+    Flag,
+    Items,
+    NodeRules,
+    Number,
+    ParameterError,
+    Text,
+    anything,
+    config_values,
+    count,
+    declare,
+    declare_config,
+    device,
+    finite,
+    flatten,
+    frame,
+    identifiers,
+    init,
+    integer,
+    joint_names,
+    message,
+    name,
+    new_directory,
+    non_negative,
+    positive,
+    regex,
+    show,
+    vector3,
+)
 
 
 def _tool_spec(value):

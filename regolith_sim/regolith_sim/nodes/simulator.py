@@ -343,7 +343,8 @@ class SimulatorNode(Node):
             if ready:
                 return
             time.sleep(0.05)
-        self.get_logger().warn(f"{self.count_subscribers('joint_states')} of {self.config.wait_for_subscribers} joint_states "
+        self.get_logger().warn(f"{self.count_subscribers('joint_states')} of {self.config.wait_for_subscribers} "
+                               "joint_states "
                                f"subscribers, {self.effort_sub.get_publisher_count()} controller(s) and "
                                f"{self.count_publishers(self.command_topic)} policies matched "
                                + (f"(recorder '{self.config.recorder_node}' missing on: "

@@ -6,15 +6,40 @@ ResetEpisode `tool` string. Terrains: `sample_terrain(rng)`, `terrain_from_seed(
 `flat_terrain()`. Files and pictures: `regolith_sim.procedural.export`.
 """
 
-from regolith_sim.procedural.heldout import (HELDOUT_NAMES, HELDOUT_PROCEDURAL_SEEDS, MANUAL_DESIGNS,
-                                             SPECIALIST_NAME, heldout_tools, specialist_tool, tool_by_name)
+from regolith_sim.procedural.heldout import (
+                                             HELDOUT_NAMES,
+                                             HELDOUT_PROCEDURAL_SEEDS,
+                                             MANUAL_DESIGNS,
+                                             SPECIALIST_NAME,
+                                             heldout_tools,
+                                             specialist_tool,
+                                             tool_by_name,
+)
 from regolith_sim.procedural.mesh import MassProperties, SignedDistanceGrid, mass_properties
-from regolith_sim.procedural.scoop import (DEFAULT_DENSITY, HELDOUT_SEED_START, PARAMETER_NAMES,
-                                           PARAMETER_RANGES, SAMPLING_DISTRIBUTION, TRAINING_SEEDS,
-                                           ScoopParams, Tool, generate_tool, is_training_seed,
-                                           sample_tool_params, tool_from_seed, validate)
-from regolith_sim.procedural.terrain import (MujocoHeightField, Terrain, TerrainParams, flat_terrain,
-                                             generate_terrain, sample_terrain, terrain_from_seed)
+from regolith_sim.procedural.scoop import (
+                                             DEFAULT_DENSITY,
+                                             HELDOUT_SEED_START,
+                                             PARAMETER_NAMES,
+                                             PARAMETER_RANGES,
+                                             SAMPLING_DISTRIBUTION,
+                                             TRAINING_SEEDS,
+                                             ScoopParams,
+                                             Tool,
+                                             generate_tool,
+                                             is_training_seed,
+                                             sample_tool_params,
+                                             tool_from_seed,
+                                             validate,
+)
+from regolith_sim.procedural.terrain import (
+                                             MujocoHeightField,
+                                             Terrain,
+                                             TerrainParams,
+                                             flat_terrain,
+                                             generate_terrain,
+                                             sample_terrain,
+                                             terrain_from_seed,
+)
 
 __all__ = [
     "DEFAULT_DENSITY", "HELDOUT_NAMES", "HELDOUT_PROCEDURAL_SEEDS", "HELDOUT_SEED_START", "MANUAL_DESIGNS",

@@ -12,8 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-from regolith_sim.procedural.scoop import (HELDOUT_SEED_START, MAX_SEED, ScoopParams, Tool,
-                                           generate_tool, tool_from_seed)
+from regolith_sim.procedural.scoop import HELDOUT_SEED_START, MAX_SEED, ScoopParams, Tool, generate_tool, tool_from_seed
 
 # Seeds picked for variety among the first ones outside the training range (a plain scoop, a
 # lipped one, a worn toothed one and a worn one with a broken rim).

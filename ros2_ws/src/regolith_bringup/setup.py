@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Regolith excavation maintainers",
     maintainer_email="maintainers@regolith-excavation.org",
-    description="Brings the regolith excavation graph up from one YAML configuration on pip or native ROS 2 installs, and records every run to MCAP.",
+    description=("Brings the regolith excavation graph up from one YAML configuration on pip or native ROS 2 "
+                 "installs, and records every run to MCAP."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

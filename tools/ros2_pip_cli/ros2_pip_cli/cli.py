@@ -137,7 +137,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             rc = _run(argv)
         except BaseException:
             if _signal_rc is not None:
-                raise KeyboardInterrupt
+                raise KeyboardInterrupt from None
             raise
         if _signal_rc is not None:
             rc = _signal_rc

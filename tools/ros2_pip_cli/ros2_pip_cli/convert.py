@@ -173,7 +173,7 @@ def set_message_fields(msg: Any, values: Dict[str, Any], expand_header_auto: boo
             items = values.items()
         except AttributeError:
             raise TypeError(f"Value '{values}' is expected to be a dictionary but is a "
-                            f'{type(values).__name__}')
+                            f'{type(values).__name__}') from None
         for field_name, field_value in items:
             field = getattr(msg, field_name)
             field_type = type(field)

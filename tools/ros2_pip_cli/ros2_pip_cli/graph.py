@@ -129,11 +129,11 @@ def expand_topic(node, topic: str) -> str:
     try:
         expanded = expand_topic_name(topic, node.get_name(), node.get_namespace())
     except ValueError as e:
-        raise RuntimeError(e)
+        raise RuntimeError(e) from e
     try:
         validate_full_topic_name(expanded)
     except rclpy.exceptions.InvalidTopicNameException as e:
-        raise RuntimeError(e)
+        raise RuntimeError(e) from e
     return expanded
 
 
@@ -156,7 +156,7 @@ def _get_msg_class(node, topic: str):
     try:
         return get_message(types[0])
     except (AttributeError, ModuleNotFoundError, ValueError):
-        raise RuntimeError(f"The message type '{types[0]}' is invalid")
+        raise RuntimeError(f"The message type '{types[0]}' is invalid") from None
 
 
 def get_msg_class(node, topic: str, blocking: bool = False):

@@ -48,7 +48,7 @@ def get_message_or_error(identifier: str):
     try:
         return get_message(identifier)
     except (AttributeError, ModuleNotFoundError, ValueError):
-        raise RuntimeError('The passed message type is invalid')
+        raise RuntimeError('The passed message type is invalid') from None
 
 
 def message_type_name(msg_or_class) -> str:

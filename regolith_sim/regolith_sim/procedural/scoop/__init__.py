@@ -44,10 +44,22 @@ sampling (the training distribution), build (the mesh: Tool, generate_tool, tool
 
 from regolith_sim.procedural.scoop.build import Tool, generate_tool, tool_from_seed
 from regolith_sim.procedural.scoop.layout import validate
-from regolith_sim.procedural.scoop.params import (DEFAULT_DENSITY, HELDOUT_SEED_START, MAX_SEED, PARAMETER_NAMES,
-                                                  PARAMETER_RANGES, TRAINING_SEEDS, ScoopParams, is_training_seed)
-from regolith_sim.procedural.scoop.sampling import (SAMPLING_BOUNDS, SAMPLING_DISTRIBUTION, outside_training_support,
-                                                    sample_tool_params)
+from regolith_sim.procedural.scoop.params import (
+                                                  DEFAULT_DENSITY,
+                                                  HELDOUT_SEED_START,
+                                                  MAX_SEED,
+                                                  PARAMETER_NAMES,
+                                                  PARAMETER_RANGES,
+                                                  TRAINING_SEEDS,
+                                                  ScoopParams,
+                                                  is_training_seed,
+)
+from regolith_sim.procedural.scoop.sampling import (
+                                                  SAMPLING_BOUNDS,
+                                                  SAMPLING_DISTRIBUTION,
+                                                  outside_training_support,
+                                                  sample_tool_params,
+)
 
 __all__ = [
     "DEFAULT_DENSITY", "HELDOUT_SEED_START", "MAX_SEED", "PARAMETER_NAMES", "PARAMETER_RANGES", "SAMPLING_BOUNDS",

@@ -1,1 +1,2 @@
-"""Brings the regolith excavation graph up from one YAML configuration on pip or native ROS 2 installs, and records every run to MCAP."""
+"""Brings the regolith excavation graph up from one YAML configuration on pip or native ROS 2 installs, and
+records every run to MCAP."""

@@ -33,7 +33,8 @@ reported in one line and the launcher exits with 2. DDS discovery stays on this 
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless ROS_AUTOMATIC_DISCOVERY_RANGE is set: set it to
 SUBNET to run nodes on several hosts. A recorder with `output: ""` records to a timestamped
 rosbag2_<date-time> folder in the working directory, as `ros2 bag record` does; the launcher names
-it, and removes it again if nothing was simulated (no /clock message: a graph that aborted). A file may start with `extends: <other
+it, and removes it again if nothing was simulated (no /clock message: a graph that aborted). A file may
+start with `extends: <other
 file>` (relative to it): its mappings are laid over that file's, e.g. config/train.yaml over graph.yaml.
 """
 
@@ -303,7 +304,7 @@ def run(config_path: Path, overrides: dict | None = None, log=print) -> int:
         codes = graph.shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    log(f"[graph] stopped: " + ", ".join(f"{n} rc={c}" for n, c in codes.items()))
+    log("[graph] stopped: " + ", ".join(f"{n} rc={c}" for n, c in codes.items()))
     for bag in bags:
         remove_if_nothing_simulated(bag, log)
     if CONFIG_ERROR_EXIT in codes.values():

@@ -73,7 +73,7 @@ def _classify_builtin(pkg: str, name: str, text: str) -> _Line:
     tokens = body.split()
     if len(tokens) < 2 or '=' in body:
         return line  # constant (or unparsable): no nested type
-    base = re.split(r'[\[<]', tokens[0], 1)[0]
+    base = re.split(r'[\[<]', tokens[0], maxsplit=1)[0]
     if base in _PRIMITIVES:
         return line
     if '/' in base:

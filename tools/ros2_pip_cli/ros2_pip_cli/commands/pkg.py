@@ -49,7 +49,7 @@ def _executables(args):
         try:
             paths = get_executable_paths(package_name=package_name)
         except PackageNotFound:
-            raise RuntimeError(f"Package '{package_name}' not found")
+            raise RuntimeError(f"Package '{package_name}' not found") from None
         for path in sorted(paths):
             if args.full_path:
                 print(path)

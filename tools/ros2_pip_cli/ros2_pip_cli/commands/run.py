@@ -32,11 +32,11 @@ def main(*, parser, args):
         path = get_executable_path(package_name=args.package_name,
                                    executable_name=args.executable_name)
     except PackageNotFound:
-        raise RuntimeError(f"Package '{args.package_name}' not found")
+        raise RuntimeError(f"Package '{args.package_name}' not found") from None
     except MultipleExecutables as e:
-        raise RuntimeError('Multiple executables found:' + ''.join(f'\n- {p}' for p in e.paths))
+        raise RuntimeError('Multiple executables found:' + ''.join(f'\n- {p}' for p in e.paths)) from e
     except EnvironmentError as e:  # AMENT_PREFIX_PATH not set
-        raise RuntimeError(str(e))
+        raise RuntimeError(str(e)) from e
     if path is None:
         return 'No executable found'
     cmd = [path] + list(args.argv)

@@ -46,7 +46,7 @@ def positive_float(string):
     try:
         value = float(string)
     except ValueError:
-        raise argparse.ArgumentTypeError('Expects a floating point number')
+        raise argparse.ArgumentTypeError('Expects a floating point number') from None
     if value <= 0.0:
         raise argparse.ArgumentTypeError('Value must be positive')
     return value
@@ -247,7 +247,7 @@ def _echo(args):
                 try:
                     sub = getattr(sub, name)
                 except AttributeError as e:
-                    raise RuntimeError(f"Invalid field '{'.'.join(field)}': {e}")
+                    raise RuntimeError(f"Invalid field '{'.'.join(field)}': {e}") from e
         if filter_fn is not None and not filter_fn(sub):
             return
         if future is not None and args.once:

@@ -40,6 +40,7 @@ def reindex(path: str) -> Reindexed:
     against the bag's own totals (its MCAP summaries, or the metadata.yaml it had).
     """
     import os
+
     from . import metadata as md
     from .reader import read_summary
     from .recovery import verify

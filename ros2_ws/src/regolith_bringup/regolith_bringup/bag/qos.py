@@ -13,7 +13,7 @@ conversions import rclpy lazily so this module stays importable without ROS.
 
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List
 
 from . import yamlfmt
 
@@ -138,8 +138,7 @@ def profile_to_rclpy(profile: Dict[str, Any], *, min_depth: int = 1):
     """rclpy QoSProfile from a v9 dict. 'unknown' / 'system_default' history becomes keep_last,
     and a depth below min_depth is raised to it (history does not affect QoS compatibility)."""
     from rclpy.duration import Duration
-    from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
-                           ReliabilityPolicy)
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
     p = profile_from_stored(profile)
     history = HistoryPolicy.KEEP_ALL if p['history'] == 'keep_all' else HistoryPolicy.KEEP_LAST
     reliability = _enum_from_str(ReliabilityPolicy, RELIABILITY, p['reliability'],

@@ -263,6 +263,7 @@ def finalize_mcap(path: str, metadata: Optional[dict] = None, keep: Optional[str
     `rosbag2` metadata record. Returns the number of messages kept. The file is replaced
     atomically, the original moved to `keep` when given; on any error it stays untouched."""
     import mcap.writer as mw
+
     from .reader import BagReader
 
     reader = BagReader(path, warn=False, recover=True)

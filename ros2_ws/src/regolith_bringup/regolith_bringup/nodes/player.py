@@ -259,7 +259,7 @@ def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None) -> int:
     try:
         reader = BagReader(args.bag_path)
         remap = _parse_remaps(args.remap)
-        reader.topics  # reads metadata now, so a broken bag fails before any node exists
+        _ = reader.topics  # reads metadata now, so a broken bag fails before any node exists
     except BagError as e:
         print(f'[ERROR] [ros2bag]: {e}', file=sys.stderr)
         return 1

@@ -39,8 +39,19 @@ from typing import Dict, List, Optional
 from regolith_bringup.bag import BagError, BagWriter
 from regolith_bringup.bag import qos as bag_qos
 from regolith_bringup.bag.writer import STORAGE_PRESETS
-from regolith_sim.nodes.parameters import (Check, Choice, Flag, Items, NodeRules, Number, ParameterError, Text,
-                                           new_directory, positive, regex)
+from regolith_sim.nodes.parameters import (
+    Check,
+    Choice,
+    Flag,
+    Items,
+    NodeRules,
+    Number,
+    ParameterError,
+    Text,
+    new_directory,
+    positive,
+    regex,
+)
 
 RECORD_QUEUE_DEPTH = 1000   # per-topic DDS reader queue; far more than any burst the graph makes
 RECORD_BATCH_S = 0.01       # pause after a recording callback (see the module doc); 10 ms of the
