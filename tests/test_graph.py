@@ -13,6 +13,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import conftest
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message
@@ -68,7 +69,7 @@ WALL_CLOCK_TOPICS = ("/rosout", "/parameter_events")
 @pytest.fixture(scope="module")
 def recorded_run(tmp_path_factory, shared_cache):
     """One small recorded lockstep run shared by the read-only checks below."""
-    env = dict(os.environ, ROS_DOMAIN_ID="91", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next(conftest._domain_ids)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag = tmp_path_factory.mktemp("run") / "bag"
     result = run_graph(env, shared_cache, bag, *WITH_CAMERA)
     return bag, result.stdout
@@ -144,7 +145,7 @@ def test_metrics_recomputed_from_the_bag_equal_the_live_ones(tmp_path, shared_ca
     episode's jerk is NaN: its last state is not published (the next episode's first comes instead)."""
     from regolith_bringup.metrics import live, read_episodes, recompute
 
-    env = dict(os.environ, ROS_DOMAIN_ID="93", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next(conftest._domain_ids)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag = tmp_path / "bag"
     run_graph(env, shared_cache, bag, "--set", "simulator.episode_duration=2.5", "--set", "simulator.episodes=2",
               "--set", "simulator.pointcloud_rate=50.0")
@@ -180,7 +181,7 @@ def payloads(bag: Path) -> dict[str, list[bytes]]:
 def test_two_lockstep_runs_record_byte_identical_payloads(recorded_run, tmp_path, shared_cache):
     """The default graph in lockstep is bit-reproducible: every topic but the wall-clock ones, depth
     images included (a frame waits for its own cloud), the same bytes in the same order."""
-    env = dict(os.environ, ROS_DOMAIN_ID="92", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next(conftest._domain_ids)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag_a, _ = recorded_run
     bag_b = tmp_path / "bag"
     run_graph(env, shared_cache, bag_b, *WITH_CAMERA)

@@ -9,6 +9,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import conftest
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,8 +30,8 @@ def graph(config: str, sets: list[str], env: dict, timeout: float = 300) -> subp
 @pytest.fixture(scope="module")
 def env(tmp_path_factory) -> dict:
     import os
-    return dict(os.environ, ROS_DOMAIN_ID="93", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
-                REGOLITH_CACHE=str(tmp_path_factory.mktemp("cache")))
+    return dict(os.environ, ROS_DOMAIN_ID=str(next(conftest._domain_ids)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                PYTHONUNBUFFERED="1", REGOLITH_CACHE=str(tmp_path_factory.mktemp("cache")))
 
 
 def test_trainer_learns_from_the_graph_checkpoints_resumes_and_the_policy_node_acts(env, tmp_path):

@@ -10,6 +10,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import conftest
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message
@@ -44,8 +45,8 @@ def visual_policy(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def env_vars(tmp_path_factory) -> dict:
-    return dict(os.environ, ROS_DOMAIN_ID="94", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
-                REGOLITH_CACHE=str(tmp_path_factory.mktemp("cache")))
+    return dict(os.environ, ROS_DOMAIN_ID=str(next(conftest._domain_ids)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                PYTHONUNBUFFERED="1", REGOLITH_CACHE=str(tmp_path_factory.mktemp("cache")))
 
 
 def run(env: dict, bag: Path, *sets: str) -> str:
