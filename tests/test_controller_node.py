@@ -17,6 +17,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import rclpy
 from ament_index_python.packages import get_package_prefix
 from conftest import REPO_ROOT
@@ -26,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
+from regolith_msgs.msg import Episode, JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.model import PandaModel
 from regolith_sim import panda
@@ -343,29 +344,37 @@ def tool_geometry(t_ns: int, name: str) -> ToolGeometry:
     return msg
 
 
-def test_a_mounted_tool_ends_the_previous_episode(ros_env, processes):
-    """A reset in lockstep: the next episode's tool can reach the controller while the previous
-    episode's state still waits for its command, and that command can come after the tool. The
-    state is answered when the tool mounts, the late command is dropped, and the new episode's first
-    answer is the one a fresh controller gives (a late command used to prime the new controller
-    with the old state and target)."""
+@pytest.mark.parametrize("announced", [False, True], ids=["tool", "episode"])
+def test_a_new_episode_ends_the_previous_one(ros_env, processes, announced):
+    """A reset in lockstep: the next episode (its /episode, or where none comes its tool) can reach the
+    controller while the previous episode's state still waits for its command, and that command can
+    come after it. The state is answered when the episode starts, the late command is dropped, and
+    the new episode's first answer is the one a fresh controller gives (a late command used to prime
+    the new controller with the old state and target)."""
     proc = start_controller(processes, ros_env, "command_lockstep:=true", "command_wait_timeout:=30.0",
                             "use_sim_time:=true")
     plant = RosPeer("test_plant")
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     tools = plant.node.create_publisher(ToolGeometry, "tool/geometry", latched)
+    episodes = plant.node.create_publisher(Episode, "episode", latched)
     period = 20_000_000  # the command period (50 Hz): episodes start on control ticks
     try:
         q_old = np.asarray(panda.Q_DEFAULT, dtype=float)
         q_new = q_old + np.array([0.2, -0.15, 0.1, 0.2, -0.1, 0.15, 0.3])
         assert plant.spin_until(lambda: plant.node.count_subscribers("joint_states") > 0
                                 and plant.node.count_subscribers("osc_command") > 0
-                                and plant.node.count_subscribers("tool/geometry") > 0, 10.0)
+                                and plant.node.count_subscribers("tool/geometry") > 0
+                                and plant.node.count_subscribers("episode") > 0, 10.0)
 
         def mount(t_ns: int, name: str, count: int):
+            if announced:  # as the simulator does: the episode, then its tool
+                episode = Episode(episode_id=count, tool=name)
+                ns_to_stamp(episode.header.stamp, t_ns)
+                episodes.publish(episode)
             tools.publish(tool_geometry(t_ns, name))
-            assert plant.spin_until(lambda: processes.output(proc).count("mounted") >= count, 10.0)
+            assert plant.spin_until(lambda: processes.output(proc).count("mounted") >= count and (
+                not announced or processes.output(proc).count("starts at") >= count), 10.0)
 
         def first_step(t_ns: int, q) -> JointEffortCommand:
             plant.state_pub.publish(joint_state(t_ns, q))
@@ -379,7 +388,7 @@ def test_a_mounted_tool_ends_the_previous_episode(ros_env, processes):
         assert plant.spin_until(lambda: 0 in plant.poses, 10.0)
         plant.spin_for(0.2)
         assert plant.answer(0) is None
-        mount(period, "second", 2)  # the reset's tool comes first: the waiting state is answered
+        mount(period, "second", 2)  # the reset comes first: the waiting state is answered
         assert plant.spin_until(lambda: plant.answer(0) is not None, 10.0)
         assert plant.answer(0).status == HOLD_TIMEOUT
         # the old episode's command, late (a large one: had it primed the new controller, the rate

@@ -1,6 +1,7 @@
 """The controller node's logic (regolith_osc_controller.session) without ROS: every joint state is
 answered once, in order; in lockstep a control tick's state waits for its command (early, duplicate,
-stale commands, timeouts); a mounted tool starts a new episode."""
+stale commands, timeouts); an announced episode starts a new one, and so does a mounted tool where
+none is announced."""
 
 from __future__ import annotations
 
@@ -113,13 +114,63 @@ def test_unusable_states_get_a_safe_torque():
     assert w.take() == [("effort", TICK, Status.HOLD_NO_COMMAND)] and w.session.bad_states == 1
 
 
-def test_a_mounted_tool_answers_the_previous_episode_with_the_old_controller():
+SCOOP = (0.3, (0.0, 0.0, 0.05), np.eye(3) * 1e-3)
+
+
+def test_an_episode_answers_the_previous_one_with_the_old_controller():
     w = Wire()
     w.state(5 * TICK)  # the previous episode's last tick, still waiting
     w.state(5 * TICK + STEP)
     w.take()
     old = w.session.controller
-    w.session.mount_tool("scoop", 6 * TICK, (0.3, (0.0, 0.0, 0.05), np.eye(3) * 1e-3))
+    w.session.new_episode(6 * TICK, "episode 2")
+    assert w.session.controller is not old and w.session.gate.episode_stamp_ns == 6 * TICK
+    assert w.take() == [("effort", 5 * TICK, Status.HOLD_TIMEOUT), ("effort", 5 * TICK + STEP, Status.HOLD_TIMEOUT)]
+    w.command(5 * TICK)  # its late answer: stale, dropped
+    assert w.session.gate.stale == 1 and w.take() == []
+    fresh = w.session.controller
+    w.session.mount_tool("scoop", 6 * TICK, SCOOP)  # the episode's tool, before its first state
+    assert w.session.controller is not fresh and w.session.controller.config.payload_mass == 0.3
+    assert w.session.gate.episode_stamp_ns == 6 * TICK
+    w.state(6 * TICK)
+    w.command(6 * TICK)
+    assert w.take() == [("pose", 6 * TICK), ("effort", 6 * TICK, Status.TRACKING)]
+
+
+def test_once_episodes_are_announced_a_tool_starts_none():
+    w = Wire()
+    w.session.new_episode(TICK)
+    w.state(TICK)
+    w.command(TICK)
+    w.state(TICK + STEP)
+    w.take()
+    acting = w.session.controller
+    w.session.mount_tool("scoop", TICK + 2 * STEP, SCOOP)  # mid-episode: from the next episode on
+    assert w.session.controller is acting and acting.config.payload_mass == 0.0
+    assert w.session.gate.episode_stamp_ns == TICK and w.session.config.payload_mass == 0.3
+    w.state(TICK + 2 * STEP)
+    assert w.take() == [("pose", TICK + 2 * STEP), ("effort", TICK + 2 * STEP, Status.TRACKING)]
+    w.session.new_episode(2 * TICK)
+    assert w.session.controller.config.payload_mass == 0.3
+
+
+def test_a_tool_before_the_first_announced_episode_starts_it_once():
+    w = Wire()
+    w.session.mount_tool("scoop", TICK, SCOOP)  # its tool read first: a new episode, as without /episode
+    started = w.session.controller
+    w.session.new_episode(TICK)  # the same episode, announced
+    assert w.session.controller is started and w.session.announced
+    w.session.new_episode(TICK)  # announced again: a restarted simulator reusing the stamp
+    assert w.session.controller is not started
+
+
+def test_without_an_announced_episode_a_mounted_tool_starts_one():
+    w = Wire()
+    w.state(5 * TICK)  # the previous episode's last tick, still waiting
+    w.state(5 * TICK + STEP)
+    w.take()
+    old = w.session.controller
+    w.session.mount_tool("scoop", 6 * TICK, SCOOP)
     assert w.session.controller is not old and w.session.config.payload_mass == 0.3
     assert w.take() == [("effort", 5 * TICK, Status.HOLD_TIMEOUT), ("effort", 5 * TICK + STEP, Status.HOLD_TIMEOUT)]
     w.command(5 * TICK)  # its late answer: stale, dropped
@@ -128,8 +179,11 @@ def test_a_mounted_tool_answers_the_previous_episode_with_the_old_controller():
     assert w.session.config.payload_mass == 0.3 and w.logs[-1][0] == "error"
 
 
-def test_time_going_back_resets_the_controller():
+@pytest.mark.parametrize("announced", [False, True])
+def test_time_going_back_resets_the_controller(announced):
     w = Wire(lockstep=False)
+    if announced:  # still a guard once episodes are announced: a restart or replay may announce none
+        w.session.new_episode(10 * TICK)
     w.state(10 * TICK)
     w.command(10 * TICK)
     w.state(TICK)

@@ -19,9 +19,9 @@ def gate(**kwargs) -> LockstepGate:
 
 def test_without_lockstep_nothing_waits_and_every_command_applies():
     g = gate(enabled=False)
-    g.tool_mounted(10 * PERIOD)
+    g.episode_started(10 * PERIOD)
     assert not g.waits_for_command(0) and not g.waits_for_command(PERIOD)
-    for t in (0, PERIOD, PERIOD, 5 * PERIOD):  # repeated, early or before the tool: all applied
+    for t in (0, PERIOD, PERIOD, 5 * PERIOD):  # repeated, early or before the episode: all applied
         assert g.classify(t, "cmd", last_state_ns=0) is Verdict.APPLY
         assert g.applied(t) is False
     assert (g.duplicates, g.stale) == (0, 0)
@@ -59,21 +59,34 @@ def test_a_command_before_its_state_is_kept_for_it_the_newest_eight():
     assert g.classify(3 * PERIOD, "again", last_state_ns=0) is Verdict.APPLY
 
 
-def test_commands_before_the_mounted_tools_episode_are_stale():
+def test_commands_before_the_episode_are_stale():
     g = gate()
-    g.tool_mounted(100 * PERIOD)
+    g.episode_started(100 * PERIOD)
     assert g.is_stale(99 * PERIOD) and not g.is_stale(100 * PERIOD)
     assert g.classify(99 * PERIOD, "old", last_state_ns=100 * PERIOD) is Verdict.STALE and g.stale == 1
     assert g.classify(100 * PERIOD, "new", last_state_ns=100 * PERIOD) is Verdict.APPLY
 
 
+def test_an_episode_start_drops_older_early_commands_and_another_runs_applied_stamps():
+    g = gate()
+    g.applied(40 * PERIOD)
+    g.applied(60 * PERIOD)  # a restarted simulator announces stamps it used before
+    g.classify(45 * PERIOD, "old", last_state_ns=40 * PERIOD)
+    g.classify(55 * PERIOD, "new", last_state_ns=40 * PERIOD)
+    g.episode_started(50 * PERIOD)
+    assert g.hold("s", 45 * PERIOD, Q, Q, now=0.0) is None  # the previous episode's: gone
+    g.release()
+    assert g.waits_for_command(60 * PERIOD) and not g.waits_for_command(40 * PERIOD)
+    assert g.hold("s", 55 * PERIOD, Q, Q, now=0.0) == "new"
+
+
 def test_time_going_back_forgets_the_stamps_of_the_other_run():
     g = gate()
-    g.tool_mounted(50 * PERIOD)
+    g.episode_started(50 * PERIOD)
     g.applied(60 * PERIOD)
     g.classify(70 * PERIOD, "early", last_state_ns=60 * PERIOD)
     g.time_went_back(10 * PERIOD)
-    assert g.tool_stamp_ns is None and g.waits_for_command(60 * PERIOD)
+    assert g.episode_stamp_ns is None and g.waits_for_command(60 * PERIOD)
     assert g.hold("s", 70 * PERIOD, Q, Q, now=0.0) is None  # the early command went with the other run
 
 

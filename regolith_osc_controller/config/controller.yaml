@@ -77,7 +77,7 @@ controller:
     base_frame: panda_link0
 
     # --- lockstep (the node's own: ControllerNodeConfig) ------------------------------------------------
-    follow_tool_geometry: true    # the payload from the latched tool/geometry (a new tool: a new episode)
+    follow_tool_geometry: true    # the latched tool/geometry's payload (no /episode seen: a new tool, a new episode)
     command_lockstep: false       # true: a control tick's joint state waits for the command stamped with it
     command_rate_hz: 50.0         # the policy's rate: stamps that are multiples of 1/rate are control ticks
     command_wait_timeout: 2.0     # wall s a state waits for its command, then answered anyway (a miss)

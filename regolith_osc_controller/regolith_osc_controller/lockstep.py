@@ -8,7 +8,8 @@ and its command takes effect at exactly t. Meanwhile:
   bag is replayed); more than max_queued and the held one is answered anyway;
 - a command for a state not yet seen is kept (`early`, the newest 8) until that state comes;
 - a command for a stamp already applied (the policy's answer to a resent ee_pose) is a duplicate;
-- a command stamped before the mounted tool's episode began answers the previous episode: stale;
+- a command stamped before the current episode began (episode_started: the simulator's /episode,
+  or a mounted tool where no /episode comes) answers the previous episode: stale;
 - every resend_period the held state's ee_pose goes out again (a reader matched late at start-up
   would otherwise never get it), and after wait_timeout the state is answered without its command
   (a miss).
@@ -31,7 +32,7 @@ class Verdict(enum.Enum):
     """What to do with a command."""
 
     APPLY = "apply"
-    STALE = "stale"  # answers the episode before the mounted tool: dropped
+    STALE = "stale"  # answers the episode before the current one: dropped
     DUPLICATE = "duplicate"  # its stamp was applied already: ignored
     EARLY = "early"  # its state has not come yet: kept for it
 
@@ -61,7 +62,7 @@ class LockstepGate:
         self.queued: collections.deque = collections.deque()  # states behind the pending one
         self._applied: collections.deque[int] = collections.deque(maxlen=applied_kept)
         self._early: dict[int, Any] = {}
-        self.tool_stamp_ns: int | None = None  # when the mounted tool's episode started
+        self.episode_stamp_ns: int | None = None  # when the current episode started
         self.missed = self.resent = self.duplicates = self.stale = 0
 
     @property
@@ -89,8 +90,8 @@ class LockstepGate:
         are another run's."""
         self._applied.clear()
         self._early.clear()
-        if self.tool_stamp_ns is not None and t_ns < self.tool_stamp_ns:
-            self.tool_stamp_ns = None
+        if self.episode_stamp_ns is not None and t_ns < self.episode_stamp_ns:
+            self.episode_stamp_ns = None
 
     def waits_for_command(self, t_ns: int) -> bool:
         """Whether the state at t_ns is held for its command: lockstep, a control tick, not applied yet."""
@@ -111,8 +112,8 @@ class LockstepGate:
 
     # ------------------------------------------------------------------------------ commands
     def is_stale(self, t_ns: int) -> bool:
-        """Lockstep: stamped before the mounted tool's episode began."""
-        return self.enabled and self.tool_stamp_ns is not None and t_ns < self.tool_stamp_ns
+        """Lockstep: stamped before the current episode began."""
+        return self.enabled and self.episode_stamp_ns is not None and t_ns < self.episode_stamp_ns
 
     def classify(self, t_ns: int, command, last_state_ns: int | None) -> Verdict:
         """What to do with a command stamped t_ns (an EARLY one is kept, and comes back from hold())."""
@@ -135,8 +136,16 @@ class LockstepGate:
         self._applied.append(t_ns)
         return self.is_pending(t_ns)
 
-    def tool_mounted(self, stamp_ns: int) -> None:
-        self.tool_stamp_ns = int(stamp_ns)
+    def episode_started(self, start_ns: int) -> None:
+        """An episode begins at start_ns: the commands kept for states before it answer the previous
+        episode (stale, never applied), and stamps applied at or after it are another run's (a
+        restarted simulator announces stamps it used before): forgotten, so its states wait again."""
+        self.episode_stamp_ns = start_ns = int(start_ns)
+        for old in [t for t in self._early if t < start_ns]:
+            del self._early[old]
+        kept = [t for t in self._applied if t < start_ns]
+        self._applied.clear()
+        self._applied.extend(kept)
 
     # ------------------------------------------------------------------------------ timer
     def tick(self, now: float) -> tuple[bool, bool]:

@@ -1,6 +1,11 @@
 """The controller node's logic without ROS: which joint state is answered when and with what, what a
-command or a mounted tool changes (the protocol of docs/interfaces.md, the lockstep decisions
-LockstepGate's).
+command, a new episode or a mounted tool changes (the protocol of docs/interfaces.md, the lockstep
+decisions LockstepGate's).
+
+A new episode is announced (new_episode: the simulator's /episode, or whoever starts one on
+hardware). Until the first announcement a mounted tool starts one, as where no /episode ever comes;
+after it, a tool only brings its payload. Time going back (a restarted simulator, a replay) resets
+the controller whatever else came.
 
 Inputs are plain records of what the node reads (StateIn, CommandIn, a tool's payload); the answers go
 out, in order, through the three callables it is given: effort(stamp, tau, status), pose(stamp, p, R)
@@ -55,6 +60,7 @@ class ControllerSession:
                                  nc.command_resend_period, max_queued)
         self._effort, self._pose, self._log, self._clock = effort, pose, log, clock
         self.tool_name = ""
+        self.announced = False  # an episode was announced: tools no longer start episodes
         self._joints = JointOrder(config.joint_names)
         self._poses = PoseHistory.for_config(config)  # a command applies to the pose at its stamp
         self.last_state_stamp = None
@@ -140,10 +146,37 @@ class ControllerSession:
         self._poses.put(t_ns, p, R)
         self._pose(stamp, p, R)
 
-    # ------------------------------------------------------------------------------ tool, commands
+    # ------------------------------------------------------------------------------ episodes, tool, commands
+    def new_episode(self, start_ns: int, label: str = "") -> None:
+        """An episode announced to start at start_ns (its first state's stamp); label names it in the log."""
+        first = not self.announced
+        self.announced = True
+        if not (first and self.gate.episode_stamp_ns == start_ns):  # (else its tool, read first, started it)
+            self._start_episode(start_ns)
+        self._log("info", f"{label or 'an episode'} starts at t={start_ns * 1e-9:.3f} s: a fresh controller")
+
+    def _start_episode(self, start_ns: int) -> None:
+        """A fresh controller (the mounted tool's payload) from start_ns on. In lockstep a command
+        stamped before start_ns answers the previous episode and is dropped, and that episode's states
+        still waiting are answered (stop torque, HOLD_TIMEOUT) by the previous controller: neither may
+        prime the fresh one."""
+        previous, self.controller = self.controller, Controller(self.config)
+        self.gate.episode_started(start_ns)
+        self._poses.clear()
+        if self.gate.pending is not None and self.gate.is_stale(self.gate.pending.t_ns):
+            self._effort(self.gate.release().state.stamp, previous.stop_torque(), Status.HOLD_TIMEOUT)
+            while (state := self.gate.next_queued()) is not None:
+                if self.gate.is_stale(state.t_ns):
+                    self._effort(state.stamp, previous.stop_torque(), Status.HOLD_TIMEOUT)
+                else:
+                    self._handle_state(state)
+
     def mount_tool(self, name: str, stamp_ns: int, payload) -> None:
-        """A new tool, a new episode: its payload (mass, com, 3x3 inertia; or the exception that made
-        it unusable) replaces the configured one; the TCP stays tcp_offset."""
+        """A tool: its payload (mass, com, 3x3 inertia; or the exception that made it unusable)
+        replaces the configured one; the TCP stays tcp_offset. Until an episode is announced it starts
+        a new episode at its stamp; after, it applies at once if no state of the current episode was
+        answered yet (the simulator sends an episode's tool right after its /episode), else from the
+        next episode on (a controller is never rebuilt mid-episode)."""
         try:
             if isinstance(payload, Exception):
                 raise payload
@@ -152,26 +185,23 @@ class ControllerSession:
         except (ValueError, ConfigError) as err:
             self._log("error", f"ignoring unusable tool geometry {name!r}: {err}")
             return
-        previous, self.config, self.controller, self.tool_name = self.controller, config, Controller(config), name
-        self.gate.tool_mounted(stamp_ns)
-        self._poses.clear()
-        self._log("info", f"tool {name!r} mounted: TCP {np.round(config.tcp_offset, 4).tolist()} m, payload "
-                          f"{payload[0]:.3f} kg")
-        if self.gate.pending is not None and self.gate.is_stale(self.gate.pending.t_ns):
-            # the previous episode's states still waiting: answered by the old controller, not the new one
-            self._effort(self.gate.release().state.stamp, previous.stop_torque(), Status.HOLD_TIMEOUT)
-            while (state := self.gate.next_queued()) is not None:
-                if self.gate.is_stale(state.t_ns):
-                    self._effort(state.stamp, previous.stop_torque(), Status.HOLD_TIMEOUT)
-                else:
-                    self._handle_state(state)
+        self.config, self.tool_name = config, name
+        text = f"tool {name!r} mounted: TCP {np.round(config.tcp_offset, 4).tolist()} m, payload {payload[0]:.3f} kg"
+        if not self.announced:
+            self._start_episode(stamp_ns)
+            self._log("info", f"{text} (a new episode)")
+        elif self.controller.time is None:
+            self.controller = Controller(config)
+            self._log("info", text)
+        else:
+            self._log("info", f"{text}, from the next episode on")
 
     def command(self, cmd: CommandIn) -> None:
         t_ns = cmd.t_ns
         verdict = self.gate.classify(t_ns, cmd, self.last_state_ns)
         if verdict is Verdict.STALE:
-            self._log("info", f"command for t={t_ns * 1e-9:.3f} s dropped: it answers the episode before the tool "
-                              f"mounted at t={self.gate.tool_stamp_ns * 1e-9:.3f} s (stale so far: "
+            self._log("info", f"command for t={t_ns * 1e-9:.3f} s dropped: it answers the episode before the one "
+                              f"that started at t={self.gate.episode_stamp_ns * 1e-9:.3f} s (stale so far: "
                               f"{self.gate.stale})", "stale")
             return
         if verdict is not Verdict.APPLY:  # a duplicate (applied already) or early (kept for its state)

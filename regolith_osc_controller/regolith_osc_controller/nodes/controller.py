@@ -2,11 +2,11 @@
 stamp, the controller's status) and the tool point's ee_pose out, over the OSC / IK core
 (regolith_osc_controller.osc). Times are the messages' stamps, so it runs under use_sim_time.
 
-What is answered when (lockstep with the simulator and the policy, a mounted tool as a new episode,
-bad input) is ControllerSession's (regolith_osc_controller.session), the protocol docs/interfaces.md's,
-the messages regolith_osc_controller.nodes.messages'; this node only translates. Parameters:
-config/controller.yaml (ControllerConfig and ControllerNodeConfig). On shutdown it sends a zero torque
-(g(q) when add_gravity).
+What is answered when (lockstep with the simulator and the policy, a new episode from /episode or,
+where none comes, from a mounted tool, bad input) is ControllerSession's
+(regolith_osc_controller.session), the protocol docs/interfaces.md's, the messages
+regolith_osc_controller.nodes.messages'; this node only translates. Parameters: config/controller.yaml
+(ControllerConfig and ControllerNodeConfig). On shutdown it sends a zero torque (g(q) when add_gravity).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from regolith_msgs.msg import JointEffortCommand, OscCommand, ToolGeometry
+from regolith_msgs.msg import Episode, JointEffortCommand, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_osc_controller.nodes.messages import command_target, effort_message, pose_message, tool_payload
 from regolith_osc_controller.nodes.parameters import CONTROLLER, ControllerNodeConfig
@@ -45,10 +45,12 @@ class ControllerNode(Node):
         self.session = ControllerSession(config, nc, self._send_effort, self._send_pose, self._log)
         self.effort_pub = self.create_publisher(JointEffortCommand, "joint_effort_command", STATE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "ee_pose", STATE_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_QOS)
-        self.create_subscription(OscCommand, "osc_command", self._on_command, COMMAND_QOS)
+        # first: an episode (or its tool) and its first state both waiting are taken in creation order
+        self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
         if nc.follow_tool_geometry:
             self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state, STATE_QOS)
+        self.create_subscription(OscCommand, "osc_command", self._on_command, COMMAND_QOS)
         if nc.command_lockstep:  # steady clock: a waiting state stops sim time, and a sim-time timer with it
             self.create_timer(self.session.gate.timer_period, self.session.timer,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -72,6 +74,9 @@ class ControllerNode(Node):
         except Exception as err:  # noqa: BLE001 - a rejection, counted when the command is applied
             target, error = None, err
         self.session.command(CommandIn(stamp_to_ns(msg.header.stamp), target, error))
+
+    def _on_episode(self, msg: Episode) -> None:
+        self.session.new_episode(stamp_to_ns(msg.header.stamp), f"episode {msg.episode_id} (tool {msg.tool!r})")
 
     def _on_tool(self, msg: ToolGeometry) -> None:
         try:
