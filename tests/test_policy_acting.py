@@ -1,5 +1,6 @@
-"""The policy's acting (regolith_policy.acting) without ROS: the episode's first observation, an
-action as a command, unusable readings skipped, and a non-finite action held, never published."""
+"""The policy's acting (regolith_policy.acting) without ROS: an episode's first observation (the
+agent reset there), announced or, where none is, a new tool's, an action as a command, unusable
+readings skipped, and a non-finite action held, never published."""
 
 from __future__ import annotations
 
@@ -44,16 +45,41 @@ def acting():
 
 
 def test_an_action_becomes_its_command_and_the_episode_start_is_marked(acting):
+    acting.act(8 * TICK, reading(), None, TOOL)  # the node's first tick: the fresh agent's first observation
     acting.new_episode(10 * TICK)
-    assert acting.agent.resets == 1
+    assert acting.agent.resets == 0  # not before the episode's first state
     assert acting.act(9 * TICK, reading(), None, TOOL) is not None  # a late state of the previous episode
-    target = acting.act(11 * TICK, reading(), None, TOOL)
+    assert acting.agent.resets == 0
+    target = acting.act(11 * TICK, reading(), None, TOOL)  # (its first state lost: the first at or after it)
     acting.act(12 * TICK, reading(), None, TOOL)
+    assert acting.agent.resets == 1 and acting.episode_start_ns == 10 * TICK
     first = [obs.is_first for obs in acting.agent.seen]
-    assert first == [False, True, False] and acting.agent.seen[1].time == pytest.approx(0.02)
+    assert first == [True, False, True, False] and acting.agent.seen[2].time == pytest.approx(0.02)
+    assert acting.agent.seen[1].time == 0.0  # (no episode had begun: times from each tick, as ever)
     command = action_to_command(np.full(18, 0.5), ControllerConfig(), Mode.ADAPTIVE)
     assert np.array_equal(target.translation, command.translation) and list(target.action) == [0.5] * 18
-    assert acting.actions == 3
+    assert acting.actions == 4
+
+
+def test_an_episode_begins_at_the_state_stamped_with_its_start(acting):
+    acting.new_episode(10 * TICK)
+    acting.act(10 * TICK, reading(), None, TOOL)
+    acting.new_episode(20 * TICK)
+    acting.act(19 * TICK, reading(), None, TOOL)  # late: still the first episode's, its time from 10 ticks
+    acting.act(20 * TICK, reading(), None, TOOL)
+    seen = acting.agent.seen
+    assert [obs.is_first for obs in seen] == [True, False, True] and acting.agent.resets == 2
+    assert [obs.time for obs in seen] == pytest.approx([0.0, 0.18, 0.0])
+
+
+def test_once_an_episode_is_announced_a_tool_starts_none(acting):
+    assert acting.new_episode(TICK, announced=False)  # a tool, while none is announced (hardware)
+    assert acting.new_episode(TICK)  # its episode announced: the same start
+    acting.act(TICK, reading(), None, TOOL)
+    assert acting.agent.resets == 1
+    assert not acting.new_episode(3 * TICK, announced=False)  # the next tool: only its shape counts
+    acting.act(3 * TICK, reading(), None, TOOL)
+    assert acting.agent.resets == 1 and not acting.agent.seen[-1].is_first and acting.episode_start_ns == TICK
 
 
 def test_an_unusable_reading_is_skipped_and_keeps_the_first_mark(acting):
@@ -73,6 +99,14 @@ def test_a_non_finite_action_holds_the_pose_of_its_first_tick(acting):
     assert np.allclose(again.translation, [0.0, 0.0, 0.1]) and acting.logs == ["error"] and acting.refused == 2
     acting.agent.next = None
     assert acting.act(4 * TICK, reading(), None, TOOL).action is not None and acting.logs == ["error", "info"]
+
+
+def test_a_new_episode_ends_a_hold_of_the_previous_ones_pose(acting):
+    acting.agent.next = np.full(18, np.nan)
+    acting.act(TICK, reading(0.3), None, TOOL)
+    acting.new_episode(2 * TICK)
+    held = acting.act(2 * TICK, reading(0.2), None, TOOL)  # still not finite: held where this episode began
+    assert held.action is None and np.allclose(held.translation, 0.0) and acting.logs == ["error", "error"]
 
 
 def test_the_hold_target_stays_within_the_controller_limits():

@@ -39,8 +39,10 @@ def test_a_repeated_pose_gets_the_command_already_sent_the_latest_eight():
         m.sent(k * P, f"cmd{k}")
     assert m.sent_for(10 * P) == "cmd10" and m.sent_for(3 * P) == "cmd3" and m.sent_for(2 * P) is None
     assert not m.add_pose(10 * P, "again")  # answered already: not a new observation
-    m.new_episode()  # a restarted simulator reuses stamps
-    assert m.sent_for(10 * P) is None and m.add_pose(10 * P, "new run")
+    m.new_episode(9 * P)  # a restarted simulator reuses stamps: those of its episode's start on are forgotten
+    assert m.sent_for(10 * P) is None and m.sent_for(8 * P) == "cmd8" and m.add_pose(10 * P, "new run")
+    m.new_episode()  # all
+    assert m.sent_for(8 * P) is None
 
 
 def test_without_exact_ticks_the_first_state_at_or_after_each_tick_counts():

@@ -1,5 +1,6 @@
-"""The policy node's acting on a tick, without ROS: the agent's observation (the episode's first one
-marked), its action as the controller's command, and the hold of a non-finite action (docs/interfaces.md).
+"""The policy node's acting on a tick, without ROS: the agent's observation (an episode's first one
+marked and the agent reset there: new_episode), its action as the controller's command, and the hold
+of a non-finite action (docs/interfaces.md).
 
 The node gives each tick's readings (joint state and tool pose as arrays: regolith_policy.nodes.messages)
 and gets the command to publish back; log(level, text, key=None) as regolith_ros.logs.NodeLog's.
@@ -55,17 +56,25 @@ class Acting:
     def __init__(self, agent, mode: Mode, scales: ActionScales, log: Callable):
         self.agent, self.mode, self.scales, self._log = agent, mode, scales, log
         self.action_dim = ACTION_DIM[mode]
-        self.episode_start_ns: int | None = None
-        self._first = True
+        self.episode_start_ns: int | None = None  # the running episode's (None: times count from each tick)
+        self.announced = False  # an episode was announced: tools no longer start episodes
+        self._next_start: int | None = None  # an episode's start not yet acted on
+        self._first = True  # the next tick at or after _next_start (any without one) begins an episode
         self.actions = self.skipped = 0
         self.refused = 0  # non-finite actions, held instead
         self._refusing: tuple | None = None  # since when (stamp ns), the pose held, refusals before
 
-    def new_episode(self, start_ns: int) -> None:
-        self.episode_start_ns = start_ns
-        self._refusing = None  # (a hold of the last episode's pose means nothing in this one)
-        self.agent.reset()
-        self._first = True
+    def new_episode(self, start_ns: int, announced: bool = True) -> bool:
+        """An episode starting at start_ns: announced (the simulator's /episode), or a newly mounted
+        tool's stamp while none has been announced (hardware, where no /episode may come). It begins
+        at the first usable tick at or after start_ns (in lockstep the state stamped start_ns): there
+        the agent is reset and the observation is_first; a late state of the previous episode before
+        it is still that episode's. False: not taken (a tool, once episodes are announced)."""
+        if self.announced and not announced:
+            return False
+        self.announced = self.announced or announced
+        self._next_start, self._first = int(start_ns), True
+        return True
 
     def act(self, t: int, reading: Reading | Exception, depth: dict | None, tool: dict) -> Target | None:
         """The command answering the tick at t, or None (no action: an unusable reading, logged).
@@ -74,13 +83,17 @@ class Acting:
         try:
             if isinstance(reading, Exception):
                 raise reading
+            first = self._first and (self._next_start is None or t >= self._next_start)
+            if first and self._next_start is not None:  # (without one, the agent is fresh: the node's first tick)
+                self.episode_start_ns, self._next_start = self._next_start, None
+                self._refusing = None  # (a hold of the last episode's pose means nothing in this one)
+                self.agent.reset()
+            self._first = self._first and not first
             start = self.episode_start_ns if self.episode_start_ns is not None else t
-            first = self._first and t >= start  # a late state of the previous episode does not start this one
             obs = AgentObservation(time=(t - start) * 1e-9, q=reading.q, qd=reading.qd, tau=reading.tau,
                                    tcp=reading.tcp, rotation=reading.rotation, is_first=first,
                                    mouth_direction=tool["mouth_direction"], tool_center_point=tool["tool_center_point"],
                                    tool_vertices=tool["tool_vertices"], stamp_ns=t)
-            self._first = self._first and not first
             obs.depth = depth
             now = (reading.tcp.copy(), reading.rotation.copy())  # as read, whatever the agent does with obs
             action = finite_action(self.agent.act(obs), self.action_dim)

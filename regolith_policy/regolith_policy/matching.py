@@ -99,6 +99,9 @@ class StampMatcher:
         while len(self._sent) > self.sent_kept:
             self._sent.popitem(last=False)
 
-    def new_episode(self) -> None:
-        """A new tool: a restarted simulator reuses stamps, so the commands sent mean nothing now."""
-        self._sent.clear()
+    def new_episode(self, start_ns: int | None = None) -> None:
+        """An episode starting at start_ns: the commands sent for its stamps or later are another run's
+        (a restarted simulator reuses stamps) and are forgotten; older ones still answer a repeated
+        pose of the previous episode. None: all are forgotten."""
+        for t in [t for t in self._sent if start_ns is None or t >= start_ns]:
+            del self._sent[t]

@@ -65,7 +65,7 @@ class _HandOver:
         self.idle.set()
 
     def reset(self) -> None:
-        pass  # the node calls it at each new tool; the environment learns of episodes from /episode
+        pass  # the node calls it at each episode's first state; the environment learns of episodes from /episode
 
     def act(self, obs) -> np.ndarray:
         self.idle.clear()

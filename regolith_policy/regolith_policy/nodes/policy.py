@@ -1,14 +1,15 @@
 """Policy node: at each control tick (control_rate_hz) the agent's action on joint_states, the
-controller's ee_pose and the mounted tool (tool/geometry, latched: a new one resets the agent), and,
-for a visual agent, the depth images of `cameras`; out goes one osc_command stamped with the joint
-state it answers, the normalized action attached.
+controller's ee_pose and the mounted tool (tool/geometry, latched), and, for a visual agent, the
+depth images of `cameras`; out goes one osc_command stamped with the joint state it answers, the
+normalized action attached.
 
 Which messages make a tick's observation is StampMatcher's (regolith_policy.matching: exact_ticks for
 the lockstep simulator, the first state at or after a tick on hardware); a repeated ee_pose gets the
-command already sent. The agent acts through regolith_policy.acting.Acting (the episode's first
-observation; a non-finite action never published, the tick holding the tool's pose instead). The
-protocol is docs/interfaces.md's, the messages regolith_policy.nodes.messages', the parameters
-config/policy.yaml's (PolicyNodeConfig). Latency is logged every 10 s and at shutdown.
+command already sent. The agent acts through regolith_policy.acting.Acting (an episode, announced on
+/episode or, where none is, by a new tool, begins at the state stamped with its start: the agent
+reset, the observation is_first; a non-finite action never published, the tick holding the tool's
+pose instead). The protocol is docs/interfaces.md's, the messages regolith_policy.nodes.messages',
+the parameters config/policy.yaml's (PolicyNodeConfig). Latency is logged every 10 s and at shutdown.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from sensor_msgs.msg import Image, JointState
 
 from regolith_contract.actions import ACTION_DIM, ACTION_SCALE_FIELDS, parse_mode
 from regolith_contract.observation import depth_observation
-from regolith_msgs.msg import OscCommand, ToolGeometry
+from regolith_msgs.msg import Episode, OscCommand, ToolGeometry
 from regolith_osc_controller.config import ControllerConfig
 from regolith_policy.acting import Acting
 from regolith_policy.agents import CheckpointError, make_agent
@@ -59,8 +60,9 @@ class PolicyNode(Node):
             self.kind = cfg.agent
         else:
             self.agent, self.kind = agent, type(agent).__name__
-        # first: a new tool and the new episode's first state both waiting are taken in creation order,
-        # and the state must see the new tool (a later subscription hung the ROS env in 1 of 4 starts)
+        # first: a new episode, its tool and its first state all waiting are taken in creation order,
+        # and the state must see both (a later subscription hung the ROS env in 1 of 4 starts)
+        self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         self.depth_keys = [k for k in getattr(self.agent, "keys", ()) if k.startswith("depth")]  # depth0, ...
         self.depth_range = tuple(float(v) for v in cfg.depth_range)
@@ -84,13 +86,21 @@ class PolicyNode(Node):
         self.create_timer(10.0, self._report)
 
     # ------------------------------------------------------------------------------ inputs
+    def _on_episode(self, msg: Episode) -> None:
+        start = stamp_to_ns(msg.header.stamp)
+        self.acting.new_episode(start)
+        self.matcher.new_episode(start)
+        self.get_logger().info(f"episode {msg.episode_id} (tool {msg.tool!r}, seed {msg.seed}) starts at "
+                               f"t={start * 1e-9:.3f} s: the agent resets there")
+
     def _on_tool(self, msg: ToolGeometry) -> None:
         self._tool, ok = tool_description(msg, self._tool["mouth_direction"])
         if not ok:
             self.get_logger().error("tool geometry with non-finite values: the agent ignores its shape")
-        self.matcher.new_episode()
-        self.acting.new_episode(stamp_to_ns(msg.header.stamp))
-        self.get_logger().info(f"new episode (tool {msg.name!r}): agent reset")
+        start = stamp_to_ns(msg.header.stamp)
+        if self.acting.new_episode(start, announced=False):  # no /episode seen (hardware): the tool starts one
+            self.matcher.new_episode(start)
+            self.get_logger().info(f"new episode (tool {msg.name!r}): the agent resets at t={start * 1e-9:.3f} s")
 
     def _on_state(self, msg: JointState) -> None:
         t = stamp_to_ns(msg.header.stamp)
