@@ -65,11 +65,18 @@ def _depth_camera():
     return build, (DepthCameraConfig,)
 
 
+def _recorder():
+    from regolith_bringup.nodes.parameters import RecorderConfig
+    from regolith_bringup.nodes.recorder import RecorderNode
+    return RecorderNode, (RecorderConfig,)
+
+
 NODE_CONFIGS = {  # node -> (its yaml, the node's name in it, () -> (node class, config dataclasses))
     "controller": ("regolith_osc_controller/config/controller.yaml", "controller", _controller),
     "policy": ("regolith_policy/config/policy.yaml", "policy", _policy),
     "simulator": ("regolith_sim/config/simulator.yaml", "simulator", _simulator),
     "depth_camera": ("regolith_sim/config/depth_camera.yaml", "depth_camera", _depth_camera),
+    "recorder": ("ros2_ws/src/regolith_bringup/config/recorder.yaml", "/**", _recorder),  # any node name
 }
 
 

@@ -161,8 +161,9 @@ def test_every_declared_parameter_has_a_rule_that_takes_its_default_and_refuses_
 
 def test_the_trainer_and_recorder_tables_cover_what_they_read(monkeypatch, tmp_path):
     from regolith_bringup.bag.writer import STORAGE_PRESETS
-    from regolith_bringup.nodes.recorder import PARAMETERS, RECORDER
+    from regolith_bringup.nodes.parameters import RECORDER, RecorderConfig
     from regolith_policy.nodes.trainer import DEFAULTS
+    from regolith_ros.parameters import config_values
     trainer = table("regolith_policy", "trainer")
     assert set(DEFAULTS) <= set(trainer.rules)
     for name, default in DEFAULTS.items():
@@ -178,7 +179,9 @@ def test_the_trainer_and_recorder_tables_cover_what_they_read(monkeypatch, tmp_p
         trainer.validate({"logdir": "x", "config": {"run": {"no_such_key": 3}}})
     assert trainer.validate({"logdir": "x", "config": {"run": {"train_ratio": 64}}})["config.run.train_ratio"] == 64
     assert RECORDER is table("regolith_bringup", "recorder")
-    assert set(PARAMETERS) == set(RECORDER.rules)
+    assert set(config_values(RecorderConfig())) == set(RECORDER.rules)
+    for name, default in config_values(RecorderConfig()).items():
+        assert RECORDER.value(name, default) == default, name
     assert RECORDER.rules["storage_preset_profile"].options == tuple(STORAGE_PRESETS)
     (tmp_path / "exists").mkdir()
     for name, value in [("output", "/proc/forbidden/bag"), ("output", str(tmp_path / "exists")),

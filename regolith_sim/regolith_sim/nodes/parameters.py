@@ -4,7 +4,7 @@ formats of a tool and a terrain (`tool`, `terrain`: the simulator's and the trai
 import it from this module.
 
 The tables: SIMULATOR and DEPTH_CAMERA here, CONTROLLER in regolith_osc_controller.nodes.parameters,
-POLICY and TRAINER in regolith_policy.nodes.parameters, RECORDER in regolith_bringup.nodes.recorder
+POLICY and TRAINER in regolith_policy.nodes.parameters, RECORDER in regolith_bringup.nodes.parameters
 (each beside its nodes, so that no package depends on one that depends on it); the launcher's NODES
 maps (package, executable) to them. Light on purpose (no simulator, renderer or torch imports).
 """

@@ -60,7 +60,7 @@ NODE_RULES = {
     ("regolith_osc_controller", "controller"): ("regolith_osc_controller.nodes.parameters", "CONTROLLER"),
     ("regolith_policy", "policy"): ("regolith_policy.nodes.parameters", "POLICY"),
     ("regolith_policy", "trainer"): ("regolith_policy.nodes.parameters", "TRAINER"),
-    ("regolith_bringup", "recorder"): ("regolith_bringup.nodes.recorder", "RECORDER"),
+    ("regolith_bringup", "recorder"): ("regolith_bringup.nodes.parameters", "RECORDER"),
 }
 DEFAULT_STOP_ORDER = ["policy", "controller", "depth_camera", "simulator", "recorder"]
 
@@ -167,7 +167,7 @@ def is_recorder(node: dict) -> bool:
 def name_bags(config: dict) -> list[Path]:
     """Each enabled recorder with output "" gets the timestamped folder it would have chosen itself,
     as an absolute path, so that the launcher knows where its bag is; returns those paths."""
-    from regolith_bringup.nodes.recorder import default_bag_name
+    from regolith_bringup.nodes.parameters import default_bag_name
 
     named = []
     for node in config["nodes"].values():

@@ -4,6 +4,9 @@ Usage (same options as `ros2 bag record`, see add_record_arguments)::
 
     ros2 run regolith_bringup recorder -a -o runs/episode_0001 [--ros-args ...]
 
+Each option has a ROS parameter of the same name (RecorderConfig, config/recorder.yaml: the graph
+launcher's way); an option given on the command line wins over its parameter.
+
 Subscribes with raw=True (the serialized bytes go to the bag untouched) to every matching topic,
 polls the graph for new topics (every --polling-interval ms), and asks each topic for a QoS that
 is compatible with all of its publishers: RELIABLE / TRANSIENT_LOCAL only when every publisher
@@ -30,40 +33,36 @@ import argparse
 import importlib
 import os
 import re
-import signal
 import sys
 import threading
 import time
 from typing import Dict, List, Optional
 
+from rclpy.expand_topic_name import expand_topic_name
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+
 from regolith_bringup.bag import BagError, BagWriter
 from regolith_bringup.bag import qos as bag_qos
 from regolith_bringup.bag.writer import STORAGE_PRESETS
-from regolith_sim.nodes.parameters import (
-    Check,
-    Choice,
-    Flag,
-    Items,
-    NodeRules,
-    Number,
-    ParameterError,
-    Text,
-    new_directory,
-    positive,
-    regex,
+from regolith_bringup.nodes.parameters import (
+    DEFAULT_POLLING_MS,
+    RECORDER,
+    RecorderConfig,
+    default_bag_name,
+    with_parameters,
 )
+from regolith_ros.parameters import declare_config
+from regolith_ros.run import run_node
 
 RECORD_QUEUE_DEPTH = 1000   # per-topic DDS reader queue; far more than any burst the graph makes
 RECORD_BATCH_S = 0.01       # pause after a recording callback (see the module doc); 10 ms of the
                             # fastest topic (250 Hz) is 3 messages, well inside RECORD_QUEUE_DEPTH
-DEFAULT_POLLING_MS = 100    # rosbag2's default --polling-interval
 DEFAULT_NODE_NAME = 'rosbag2_recorder'
 DRAIN_QUIET_S = 0.2         # at shutdown: stop once nothing has arrived for this long ...
 DRAIN_MAX_S = 2.0           # ... or after this long
-
-
-def default_bag_name() -> str:
-    return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
 
 
 def add_record_arguments(parser: argparse.ArgumentParser) -> None:
@@ -170,7 +169,6 @@ class Recorder:
         node.create_timer(max(0.05, (writer.flush_interval or 1.0) / 2), writer.maybe_flush)
 
     def _expand(self, topic: str) -> str:
-        from rclpy.expand_topic_name import expand_topic_name
         return expand_topic_name(topic, self.node.get_name(), self.node.get_namespace())
 
     def _wanted(self, name: str) -> bool:
@@ -204,7 +202,6 @@ class Recorder:
 
     def _request_qos(self, name: str, publishers):
         """rosbag2's Rosbag2QoS::adapt_request_to_offers, with a deep queue."""
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         n = len(publishers)
         reliable = sum(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                        for p in publishers)
@@ -296,154 +293,59 @@ def _parse_custom_data(items: List[str]) -> Dict[str, str]:
     return out
 
 
-# ROS parameters the recorder accepts (e.g. from the graph launcher's params file), each the
-# counterpart of a command-line option; an option given on the command line wins.
-PARAMETERS = {
-    'output': 'output', 'topics': 'topics', 'all_topics': 'all_topics', 'all': 'all',
-    'regex': 'regex', 'exclude_regex': 'exclude_regex', 'exclude_topics': 'exclude_topics',
-    'include_hidden_topics': 'include_hidden_topics', 'no_discovery': 'no_discovery',
-    'polling_interval': 'polling_interval', 'storage_preset_profile': 'storage_preset_profile',
-    'flush_interval': 'flush_interval', 'custom_data': 'custom_data',
-}
+class RecorderNode(Node):
+    """The recorder's node: RecorderConfig's fields declared read-only and checked (an unknown
+    parameter is refused too, as the launcher refuses it); Recorder makes the subscriptions."""
+
+    def __init__(self, name: str = DEFAULT_NODE_NAME, *, use_sim_time: bool = False):
+        overrides = [Parameter('use_sim_time', value=True)] if use_sim_time else []
+        super().__init__(name, parameter_overrides=overrides, start_parameter_services=False)
+        RECORDER.validate({n: p.value for n, p in self._parameter_overrides.items()})
+        self.config = declare_config(self, RecorderConfig, RECORDER)
 
 
-CONFIG_ERROR_EXIT = 2  # as the project's other nodes on a bad parameter
-
-
-def _custom_data(value):
-    return Items(Text(r'[^=]+=.*', 'key=value'))(value)
-
-
-_topics = Items(Text(r'\S+', 'a topic name'), what='a list of topic names')
-# The rules of PARAMETERS' values (regolith_sim.nodes.parameters), checked before any file is made.
-RECORDER = NodeRules('recorder', {
-    'output': new_directory,
-    'topics': _topics,
-    'all_topics': Flag(),
-    'all': Flag(),
-    'regex': regex,
-    'exclude_regex': regex,
-    'exclude_topics': _topics,
-    'include_hidden_topics': Flag(),
-    'no_discovery': Flag(),
-    'polling_interval': Number(1, integer=True, note='ms'),
-    'storage_preset_profile': Choice(*STORAGE_PRESETS),
-    'flush_interval': positive,
-    'custom_data': Check(_custom_data, 'a list of key=value strings'),
-})
-
-
-def _check_parameters(node) -> Optional[str]:
+def _spin(node: RecorderNode, executor, stop: threading.Event, args: argparse.Namespace) -> int:
+    """run_node's loop: the bag made, recorded into until `stop` (SIGINT / SIGTERM), closed."""
+    error = _check_args(args)
+    if error:
+        print(error, file=sys.stderr)
+        return 1
     try:
-        RECORDER.validate({name: p.value for name, p in node.get_parameters_by_prefix('').items()})
-    except ParameterError as e:
-        return str(e)
-    return None
-
-
-def _apply_parameters(node, args: argparse.Namespace, defaults: argparse.Namespace) -> None:
-    for param, attr in PARAMETERS.items():
-        if not node.has_parameter(param):
-            continue
-        value = node.get_parameter(param).value
-        if value is None or getattr(args, attr) != getattr(defaults, attr):
-            continue  # unset parameter, or the command line already chose
-        if isinstance(getattr(defaults, attr), list):
-            value = [str(v) for v in (value if isinstance(value, (list, tuple)) else [value])]
-            value = [v for v in value if v]
-        elif attr == 'output' and value == '':
-            continue
-        setattr(args, attr, value)
-
-
-def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None,
-        defaults: Optional[argparse.Namespace] = None) -> int:
-    """Record until SIGINT / SIGTERM. Returns an exit code. `defaults` (the parser's defaults)
-    lets ROS parameters fill options the command line left at their default."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
-    from rclpy.signals import SignalHandlerOptions
-
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    from regolith_sim.nodes.parameters import init
-
-    context = rclpy.Context()
+        writer = BagWriter(args.output or default_bag_name(), storage_preset_profile=args.storage_preset_profile,
+                           flush_interval=args.flush_interval, custom_data=_parse_custom_data(args.custom_data))
+    except BagError as e:
+        print(f'[ERROR] [ros2bag]: {e}', file=sys.stderr)
+        return 1
+    recorder = Recorder(
+        node, writer, topics=args.topics, all_topics=args.all or args.all_topics,
+        regex=args.regex, exclude_regex=args.exclude_regex,
+        exclude_topics=args.exclude_topics, include_hidden=args.include_hidden_topics,
+        discovery=not args.no_discovery, polling_interval_s=args.polling_interval / 1000.0,
+        use_sim_time=args.use_sim_time)
+    node.get_logger().info('Listening for topics...')
+    node.get_logger().info(f'Recording to {writer.directory}...')
+    context = node.context
     try:
-        init((['--ros-args'] + list(ros_args)) if ros_args else [], context=context,
-             signal_handler_options=SignalHandlerOptions.NO)
-    except ValueError as e:  # a missing --params-file, bad ROS arguments
-        print(f'[recorder] invalid parameters: {e}', file=sys.stderr, flush=True)
-        return CONFIG_ERROR_EXIT
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        overrides = [Parameter('use_sim_time', value=True)] if args.use_sim_time else []
-        node = rclpy.create_node(args.node_name, context=context, parameter_overrides=overrides,
-                                 automatically_declare_parameters_from_overrides=True,
-                                 start_parameter_services=False)
-        try:
-            if defaults is not None:
-                # every ROS parameter by its rule (regolith_sim.nodes.parameters), before any file
-                error = _check_parameters(node)
-                if error:
-                    print(f'[recorder] invalid parameters: {error}', file=sys.stderr, flush=True)
-                    node.destroy_node()
-                    return CONFIG_ERROR_EXIT
-                _apply_parameters(node, args, defaults)
-            error = _check_args(args)
-            if error:
-                print(error, file=sys.stderr)
-                return 1
-            output = args.output or default_bag_name()
-            writer = BagWriter(output, storage_preset_profile=args.storage_preset_profile,
-                               flush_interval=args.flush_interval,
-                               custom_data=_parse_custom_data(args.custom_data))
-        except BagError as e:
-            print(f'[ERROR] [ros2bag]: {e}', file=sys.stderr)
-            node.destroy_node()
-            return 1
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        recorder = Recorder(
-            node, writer, topics=args.topics, all_topics=args.all or args.all_topics,
-            regex=args.regex, exclude_regex=args.exclude_regex,
-            exclude_topics=args.exclude_topics, include_hidden=args.include_hidden_topics,
-            discovery=not args.no_discovery, polling_interval_s=args.polling_interval / 1000.0,
-            use_sim_time=args.use_sim_time)
-        node.get_logger().info('Listening for topics...')
-        node.get_logger().info(f'Recording to {writer.directory}...')
-        try:
-            while not stop.is_set() and context.ok():
-                before = recorder.message_count
-                executor.spin_once(timeout_sec=0.1)
-                if recorder.message_count != before:
-                    stop.wait(RECORD_BATCH_S)  # let a batch gather for the next wait (module doc)
-            # Drain what is already queued or in flight, then close the file properly.
-            deadline = time.monotonic() + DRAIN_MAX_S
-            while context.ok() and time.monotonic() < deadline and \
-                    time.monotonic() - recorder.last_message_time < DRAIN_QUIET_S:
-                executor.spin_once(timeout_sec=0.02)
-            if context.ok():
-                executor.spin_once(timeout_sec=0)
-        finally:
-            meta = writer.close()
-            node.get_logger().info('Recording stopped')
-            print(f"Recorded {meta['message_count']} message(s) on {len(recorder.counts)} "
-                  f'topic(s) to {writer.directory}:', flush=True)
-            for name in sorted(recorder.counts):
-                print(f'  {name}: {recorder.counts[name]}', flush=True)
-            executor.shutdown(timeout_sec=0)
-            node.destroy_node()
-        return 0
-    finally:
+        while not stop.is_set() and context.ok():
+            before = recorder.message_count
+            executor.spin_once(timeout_sec=0.1)
+            if recorder.message_count != before:
+                stop.wait(RECORD_BATCH_S)  # let a batch gather for the next wait (module doc)
+        # Drain what is already queued or in flight, then close the file properly.
+        deadline = time.monotonic() + DRAIN_MAX_S
+        while context.ok() and time.monotonic() < deadline and \
+                time.monotonic() - recorder.last_message_time < DRAIN_QUIET_S:
+            executor.spin_once(timeout_sec=0.02)
         if context.ok():
-            rclpy.shutdown(context=context)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+            executor.spin_once(timeout_sec=0)
+    finally:
+        meta = writer.close()
+        node.get_logger().info('Recording stopped')
+        print(f"Recorded {meta['message_count']} message(s) on {len(recorder.counts)} "
+              f'topic(s) to {writer.directory}:', flush=True)
+        for name in sorted(recorder.counts):
+            print(f'  {name}: {recorder.counts[name]}', flush=True)
+    return 0
 
 
 def _check_args(args: argparse.Namespace) -> Optional[str]:
@@ -456,20 +358,36 @@ def _check_args(args: argparse.Namespace) -> Optional[str]:
     return None
 
 
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='recorder', description='Record ROS topics to a rosbag2 MCAP bag (all topics '
+        'unless topics, --regex or ROS parameters say otherwise).')
+    add_record_arguments(parser)
+    return parser
+
+
+def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None,
+        defaults: Optional[argparse.Namespace] = None) -> int:
+    """Record until SIGINT / SIGTERM. Returns an exit code: 2 for bad parameters or ROS arguments,
+    1 for bad options or a bag that cannot be made. The options left at `defaults` (the parser's)
+    are filled from the node's parameters (with_parameters)."""
+    defaults = defaults if defaults is not None else _parser().parse_args([])
+    return run_node(lambda: RecorderNode(args.node_name, use_sim_time=args.use_sim_time),
+                    ['--ros-args', *ros_args] if ros_args else [], name='recorder',
+                    spin=lambda node, executor, stop: _spin(
+                        node, executor, stop, with_parameters(args, defaults, node.config)),
+                    shutdown_timeout=0)
+
+
 def main(argv: Optional[List[str]] = None) -> int:
-    from rclpy.utilities import remove_ros_args
     argv = list(sys.argv if argv is None else argv)
     ros_args = []
     if '--ros-args' in argv:
         i = argv.index('--ros-args')
         ros_args = argv[i + 1:]
         ros_args = ros_args[:ros_args.index('--')] if '--' in ros_args else ros_args
-    parser = argparse.ArgumentParser(
-        prog='recorder', description='Record ROS topics to a rosbag2 MCAP bag (all topics '
-        'unless topics, --regex or ROS parameters say otherwise).')
-    add_record_arguments(parser)
-    args = parser.parse_args(remove_ros_args(argv)[1:])
-    return run(args, ros_args, defaults=parser.parse_args([]))
+    args = _parser().parse_args(remove_ros_args(argv)[1:])
+    return run(args, ros_args)
 
 
 if __name__ == '__main__':
