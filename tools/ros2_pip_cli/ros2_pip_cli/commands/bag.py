@@ -53,7 +53,7 @@ def _add_or_defer(parser, module: str, adder: str) -> None:
 
 
 def _record_args(parser):
-    _add_or_defer(parser, 'regolith_bringup.nodes.recorder', 'add_record_arguments')
+    _add_or_defer(parser, 'regolith_bringup.nodes.parameters', 'add_record_arguments')  # without rclpy
 
 
 def _record(args):

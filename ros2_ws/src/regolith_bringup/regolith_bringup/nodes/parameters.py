@@ -1,6 +1,7 @@
 """The recorder's parameters: RecorderConfig (config/recorder.yaml lists the same names and defaults),
-the rules they are checked by (RECORDER: the node's and the graph launcher's check), and how they meet
-the command line (`ros2 bag record`'s options of the same names: one given there wins).
+the rules they are checked by (RECORDER: the node's and the graph launcher's check), and the command
+line (`ros2 bag record`'s options, add_record_arguments) they meet: an option given there wins over the
+parameter of the same name.
 
 Light on purpose (no rclpy): the launcher imports RECORDER and default_bag_name to check and name a
 whole graph before anything starts. The player declares no parameters (its options are the command
@@ -11,8 +12,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import time
+from typing import Dict, List, Optional
 
+from regolith_bringup.bag import BagError
 from regolith_bringup.bag.writer import STORAGE_PRESETS
 from regolith_ros.parameters import (
     Check,
@@ -29,6 +33,7 @@ from regolith_ros.parameters import (
 )
 
 DEFAULT_POLLING_MS = 100  # rosbag2's default --polling-interval
+DEFAULT_NODE_NAME = 'rosbag2_recorder'
 
 
 def default_bag_name() -> str:
@@ -93,3 +98,89 @@ def with_parameters(args: argparse.Namespace, defaults: argparse.Namespace,
             continue
         setattr(out, name, value)
     return out
+
+
+def check_options(args: argparse.Namespace) -> Optional[str]:
+    """What is wrong with the options as a whole (ros2bag's words), or None."""
+    if args.topics and (args.all or args.all_topics):
+        return 'Invalid choice: Can not specify topics and -a at the same time.'
+    if args.polling_interval <= 0:
+        return '--polling-interval must be positive'
+    if args.output and os.path.exists(args.output):
+        return f"[ERROR] [ros2bag]: Output folder '{args.output}' already exists."
+    return None
+
+
+def parse_custom_data(items: List[str]) -> Dict[str, str]:
+    """--custom-data's key=value strings as a mapping (the last of a key wins). Raises BagError."""
+    out = {}
+    for item in items:
+        if '=' not in item:
+            raise BagError(f"--custom-data expects key=value, got '{item}'")
+        key, value = item.split('=', 1)
+        out[key] = value
+    return out
+
+
+def add_record_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of Jazzy's `ros2 bag record` that this recorder implements."""
+    parser.add_argument(
+        'topics', nargs='*', default=[], metavar='Topic',
+        help='List of topics to record.')
+    parser.add_argument(
+        '-a', '--all', action='store_true',
+        help='Record all topics and services (Exclude hidden topic).')
+    parser.add_argument(
+        '--all-topics', action='store_true',
+        help='Record all topics (Exclude hidden topic).')
+    parser.add_argument(
+        '-e', '--regex', default='',
+        help='Record only topics containing provided regular expression. '
+             'Note: --all, --all-topics will override --regex.')
+    parser.add_argument(
+        '--exclude-regex', default='',
+        help='Exclude topics containing provided regular expression. '
+             'Works on top of --all, --all-topics, or --regex.')
+    parser.add_argument(
+        '--exclude-topics', nargs='+', default=[], metavar='Topic',
+        help='List of topics not being recorded. Works on top of --all, --all-topics, '
+             'or --regex.')
+    parser.add_argument(
+        '--include-hidden-topics', action='store_true',
+        help='Discover and record hidden topics as well. These are topics used internally by '
+             'ROS 2 implementation.')
+    parser.add_argument(
+        '--no-discovery', action='store_true',
+        help='Disables topic auto discovery during recording: only topics present at startup '
+             'will be recorded.')
+    parser.add_argument(
+        '-p', '--polling-interval', type=int, default=DEFAULT_POLLING_MS,
+        help='Time in ms to wait between querying available topics for recording. It has no '
+             'effect if --no-discovery is enabled.')
+    parser.add_argument(
+        '-o', '--output',
+        help='Destination of the bagfile to create, defaults to a timestamped folder in the '
+             'current directory.')
+    parser.add_argument(
+        '-s', '--storage', default='mcap', choices=['mcap'],
+        help="Storage identifier to be used, defaults to 'mcap'.")
+    parser.add_argument(
+        '--storage-preset-profile', default='none', choices=sorted(STORAGE_PRESETS),
+        help="Select a configuration preset for storage. 'none' (default): chunked, "
+             "uncompressed; 'fastwrite': no chunks; 'zstd_fast' / 'zstd_small': zstd chunks.")
+    parser.add_argument(
+        '--use-sim-time', action='store_true',
+        help='Use simulation time for message timestamps by subscribing to the /clock topic. '
+             'Until first /clock message is received, no messages will be written to bag.')
+    parser.add_argument(
+        '--node-name', default=DEFAULT_NODE_NAME,
+        help='Specify the recorder node name. Default is %(default)s.')
+    parser.add_argument(
+        '--custom-data', nargs='*', default=[], metavar='KEY=VALUE',
+        help='Store the custom data in metadata.yaml under '
+             '"rosbag2_bagfile_information/custom_data". The key=value pair can appear more '
+             'than once. The last value will override the former ones.')
+    parser.add_argument(
+        '--flush-interval', type=float, default=1.0, metavar='SECONDS',
+        help='(regolith) Write the chunk in progress out at least this often, bounding what a '
+             'killed recorder loses (default: %(default)s).')

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import re
-import signal
 import sys
 import threading
 import time
@@ -25,6 +24,7 @@ from typing import Dict, List, Optional
 
 from regolith_bringup.bag import BagCorruptError, BagError, BagReader
 from regolith_bringup.bag import qos as bag_qos
+from regolith_ros.run import run_node
 
 DEFAULT_NODE_NAME = 'rosbag2_player'
 VOLATILE_MIN_DEPTH = 1000    # keep-last depth offered for volatile topics (see _offer_qos)
@@ -251,10 +251,33 @@ class Player:
                 pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_ms * 1e6)))
 
 
+def _play(node, reader: BagReader, remap: Dict[str, str], args: argparse.Namespace,
+          stop: threading.Event) -> int:
+    """run_node's loop: the bag played once (or until `stop` with --loop), its acknowledgements awaited."""
+    player = Player(
+        node, reader, rate=args.rate, topics=args.topics, regex=args.regex,
+        exclude_regex=args.exclude_regex, exclude_topics=args.exclude_topics,
+        loop=args.loop, clock_hz=args.clock, delay=args.delay,
+        start_offset=args.start_offset, playback_duration=args.playback_duration,
+        remap=remap, stop_event=stop)
+    if args.wait_for_subscriptions > 0 and not player.wait_for_subscriptions(args.wait_for_subscriptions):
+        node.get_logger().warning(
+            f'not every topic has a subscriber after {args.wait_for_subscriptions} s; playing anyway')
+    try:
+        player.play()
+    except BagCorruptError as e:
+        player.wait_for_acks(DEFAULT_ACK_WAIT_MS)
+        print(f'[ERROR] [ros2bag]: {e}', file=sys.stderr)
+        return 1
+    player.wait_for_acks(DEFAULT_ACK_WAIT_MS if args.wait_for_all_acked < 0 else args.wait_for_all_acked)
+    node.get_logger().info(f'Played {player.published} message(s)')
+    return 0
+
+
 def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None) -> int:
-    """Play a bag until its end (or forever with --loop, until SIGINT / SIGTERM)."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
+    """Play a bag until its end (or forever with --loop, until SIGINT / SIGTERM). Exit code 1 for a
+    bag that cannot be read (before any node exists) or turns out damaged, 2 for bad ROS arguments."""
+    from rclpy.node import Node
 
     try:
         reader = BagReader(args.bag_path)
@@ -263,45 +286,9 @@ def run(args: argparse.Namespace, ros_args: Optional[List[str]] = None) -> int:
     except BagError as e:
         print(f'[ERROR] [ros2bag]: {e}', file=sys.stderr)
         return 1
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda signum, frame: stop.set())
-                for s in (signal.SIGINT, signal.SIGTERM)}
-    context = rclpy.Context()
-    rclpy.init(args=(['--ros-args'] + list(ros_args)) if ros_args else [], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = rclpy.create_node(args.node_name, context=context,
-                                 start_parameter_services=False)
-        try:
-            player = Player(
-                node, reader, rate=args.rate, topics=args.topics, regex=args.regex,
-                exclude_regex=args.exclude_regex, exclude_topics=args.exclude_topics,
-                loop=args.loop, clock_hz=args.clock, delay=args.delay,
-                start_offset=args.start_offset, playback_duration=args.playback_duration,
-                remap=remap, stop_event=stop)
-            if args.wait_for_subscriptions > 0 and \
-                    not player.wait_for_subscriptions(args.wait_for_subscriptions):
-                node.get_logger().warning(
-                    'not every topic has a subscriber after '
-                    f'{args.wait_for_subscriptions} s; playing anyway')
-            try:
-                player.play()
-            except BagCorruptError as e:
-                player.wait_for_acks(DEFAULT_ACK_WAIT_MS)
-                print(f'[ERROR] [ros2bag]: {e}', file=sys.stderr)
-                return 1
-            ack_ms = DEFAULT_ACK_WAIT_MS if args.wait_for_all_acked < 0 else \
-                args.wait_for_all_acked
-            player.wait_for_acks(ack_ms)
-            node.get_logger().info(f'Played {player.published} message(s)')
-        finally:
-            node.destroy_node()
-        return 0
-    finally:
-        if context.ok():
-            rclpy.shutdown(context=context)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    return run_node(lambda: Node(args.node_name, start_parameter_services=False),
+                    ['--ros-args', *ros_args] if ros_args else [], name='player',
+                    spin=lambda node, executor, stop: _play(node, reader, remap, args, stop), shutdown_timeout=0)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -1,0 +1,143 @@
+"""The recorder's core without DDS (regolith_bringup.recording): which topics `ros2 bag record`'s
+options choose, the QoS that matches every publisher, which topics are skipped and why, and how each
+message is stamped into the bag; the options meeting the parameters (regolith_bringup.nodes.parameters)."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+import pytest
+
+from regolith_bringup.bag import BagError, BagReader, BagWriter
+from regolith_bringup.bag import qos as bag_qos
+from regolith_bringup.nodes.parameters import RecorderConfig, add_record_arguments, check_options, with_parameters
+from regolith_bringup.recording import Recording, TopicSelection, is_hidden, request_qos
+
+
+def test_selection_follows_ros2_bag_record():
+    everything = TopicSelection()  # no topic, no regex: every topic
+    assert everything.wanted('/joint_states') and not everything.wanted('/_hidden/x')
+    assert is_hidden('/a/_b') and not is_hidden('/a_b')
+    explicit = TopicSelection(['/joint_states', '/_hidden/x'])
+    assert explicit.wanted('/_hidden/x') and not explicit.wanted('/clock')  # explicit: even a hidden one
+    by_regex = TopicSelection(regex='^/camera_', exclude_regex='info$')
+    assert by_regex.wanted('/camera_front/depth/image_raw') and not by_regex.wanted('/camera_front/depth/camera_info')
+    assert not by_regex.wanted('/joint_states')
+    excluded = TopicSelection(['/a', '/b'], exclude_topics=['/b'])
+    assert excluded.wanted('/a') and not excluded.wanted('/b')  # an exclusion wins over a topic given
+    hidden = TopicSelection(all_topics=True, include_hidden=True, exclude_regex='^/rosout')
+    assert hidden.wanted('/_hidden/x') and not hidden.wanted('/rosout')
+    assert TopicSelection(['/a'], all_topics=True).wanted('/b')  # -a and topics: ros2 bag refuses before
+
+
+def _offer(reliability='reliable', durability='volatile'):
+    return bag_qos.make_profile(reliability=reliability, durability=durability)
+
+
+def test_the_request_matches_every_publisher():
+    latched = request_qos('/t', [_offer(durability='transient_local')] * 2)
+    assert latched.reliable and latched.transient_local and not latched.warnings
+    mixed = request_qos('/t', [_offer(), _offer('best_effort', 'transient_local')])
+    assert not mixed.reliable and not mixed.transient_local
+    assert len(mixed.warnings) == 2 and 'BEST_EFFORT' in mixed.warnings[0] and 'VOLATILE' in mixed.warnings[1]
+    assert request_qos('/t', [_offer('best_effort')]) == request_qos('/t', [_offer('best_effort')] * 3)
+
+
+class FakeWriter:
+    def __init__(self, refuse=()):
+        self.refuse, self.topics, self.messages = set(refuse), {}, []
+
+    def add_topic(self, name, type_name, *, offered_qos_profiles, type_description_hash):
+        if name in self.refuse:
+            raise BagError(f"no definition of {type_name}")
+        self.topics[name] = (type_name, offered_qos_profiles, type_description_hash)
+
+    def write(self, topic, data, log_time, publish_time, sequence=0):
+        self.messages.append((topic, data, log_time, publish_time, sequence))
+
+
+def test_topics_recorded_skipped_once_and_looked_at_again():
+    warnings = []
+    writer = FakeWriter(refuse={'/broken'})
+    rec = Recording(writer, TopicSelection(exclude_topics=['/rosout']), warn=warnings.append)
+    graph = [('/a', ['std_msgs/msg/String']), ('/two', ['std_msgs/msg/String', 'std_msgs/msg/Int32']),
+             ('/broken', ['x/msg/Y']), ('/rosout', ['rcl_interfaces/msg/Log'])]
+    assert rec.candidates(graph) == [('/a', 'std_msgs/msg/String'), ('/broken', 'x/msg/Y')]
+    assert "has more than one type" in rec.skipped['/two'] and len(warnings) == 1
+    assert rec.add('/a', 'std_msgs/msg/String', [_offer()], ['INVALID', 'RIHS01_bb', 'RIHS01_aa'])
+    assert writer.topics['/a'][2] == 'RIHS01_aa'  # the first real hash of the publishers'
+    assert not rec.add('/broken', 'x/msg/Y', [_offer()], ['INVALID'])
+    assert rec.skipped['/broken'] == 'no definition of x/msg/Y' and warnings[-1].endswith('; not recording it')
+    # recorded or skipped: never looked at again; a topic without publishers yet is (the node's call)
+    assert rec.candidates(graph + [('/later', ['std_msgs/msg/Bool'])]) == [('/later', 'std_msgs/msg/Bool')]
+    assert len(warnings) == 2 and rec.counts == {'/a': 0}
+
+
+def test_each_message_is_stamped_as_rosbag2_does():
+    now = [10.0]
+    writer = FakeWriter()
+    rec = Recording(writer, TopicSelection(), monotonic=lambda: now[0], wall_ns=lambda: 777)
+    rec.add('/a', 'std_msgs/msg/String', [_offer()], [])
+    assert writer.topics['/a'][2] is None
+    now[0] = 12.5
+    assert rec.quiet_for() == 2.5
+    assert rec.record('/a', b'1', received_ns=100, source_ns=90, sequence=3)
+    assert rec.record('/a', b'2', source_ns=95)  # no reception time: the wall clock's
+    assert rec.record('/a', b'3', received_ns=200)  # no source time: the log time's
+    assert writer.messages == [('/a', b'1', 100, 90, 3), ('/a', b'2', 777, 95, 0), ('/a', b'3', 200, 200, 0)]
+    assert rec.counts == {'/a': 3} and rec.message_count == 3 and rec.quiet_for() == 0.0
+
+    sim = Recording(FakeWriter(), TopicSelection(), use_sim_time=True)
+    sim.add('/a', 'std_msgs/msg/String', [_offer()], [])
+    assert not sim.record('/a', b'x', received_ns=100, sim_now_ns=0)  # before the first /clock: nothing
+    assert sim.record('/a', b'y', received_ns=100, source_ns=5, sim_now_ns=4_000)
+    assert sim.writer.messages == [('/a', b'y', 4_000, 5, 0)] and sim.counts == {'/a': 1}
+
+
+def test_recording_into_a_real_bag(tmp_path):
+    writer = BagWriter(str(tmp_path / 'bag'))
+    rec = Recording(writer, TopicSelection(['/chatter']))
+    assert rec.candidates([('/chatter', ['std_msgs/msg/String']), ('/other', ['std_msgs/msg/String'])]) == \
+        [('/chatter', 'std_msgs/msg/String')]
+    assert rec.add('/chatter', 'std_msgs/msg/String', [_offer(durability='transient_local')], [])
+    cdr = b'\x00\x01\x00\x00\x03\x00\x00\x00hi\x00\x00'  # std_msgs/String "hi"
+    rec.record('/chatter', cdr, received_ns=2_000, source_ns=1_000, sequence=7)
+    writer.close()
+    reader = BagReader(str(tmp_path / 'bag'))
+    (msg,) = list(reader.messages(['/chatter']))
+    assert (msg.data, msg.log_time, msg.publish_time) == (cdr, 2_000, 1_000)
+    assert reader.topics['/chatter'].offered_qos_profiles[0]['durability'] == 'transient_local'
+
+
+def _options(*argv):
+    parser = argparse.ArgumentParser()
+    add_record_arguments(parser)
+    return parser.parse_args(list(argv)), parser.parse_args([])
+
+
+def test_an_option_given_wins_over_its_parameter(tmp_path):
+    args, defaults = _options('-o', str(tmp_path / 'cli'), '--polling-interval', '50')
+    config = RecorderConfig(output=str(tmp_path / 'param'), polling_interval=20, all_topics=True,
+                            topics=('', '/a'), custom_data=('run=1',), flush_interval=0.5)
+    merged = with_parameters(args, defaults, config)
+    assert merged.output == str(tmp_path / 'cli') and merged.polling_interval == 50  # the command line's
+    assert merged.all_topics and merged.flush_interval == 0.5 and merged.custom_data == ['run=1']
+    assert merged.topics == ['/a']  # '' items are unset (a YAML list cannot be empty in every parser)
+    assert args.polling_interval == 50 and not args.all_topics  # args itself unchanged
+    assert with_parameters(*_options(), RecorderConfig()).output is None  # '' = a timestamped name
+    assert check_options(merged) == 'Invalid choice: Can not specify topics and -a at the same time.'
+    (tmp_path / 'cli').mkdir()
+    assert 'already exists' in check_options(_options('-o', str(tmp_path / 'cli'))[0])
+    assert check_options(_options('-a')[0]) is None
+
+
+@pytest.mark.parametrize('module', ['regolith_bringup.recording', 'regolith_bringup.nodes.parameters'])
+def test_the_core_and_the_rules_import_without_ros(module):
+    script = ("import sys\n"
+              "for banned in ('rclpy', 'rosidl_runtime_py', 'std_msgs', 'sensor_msgs'):\n"
+              "    sys.modules[banned] = None\n"
+              f"import {module}\n")
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
