@@ -2,29 +2,21 @@
 
 Subscribes to what a renderer needs: joint_states (the arm's pose), regolith/points (PointCloud2,
 x/y/z float32 in `world`), the latched terrain (Heightfield) and tool/geometry (ToolGeometry, in
-the flange frame), and the latched episode (regolith_msgs/Episode: a new episode drops the older
-clouds and its first state gets a frame). Publishes per camera camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1,
-metres, REP 118: +inf no return, -inf too close, NaN invalid) and camera_<name>/depth/camera_info,
-in frame camera_<name>_optical_frame, stamped with the sim time of the joint state it rendered. A
-frame is due for every joint state whose stamp reaches the next multiple of 1/rate (rate 0: every
-joint state); it shows the newest particle cloud not newer than that joint state. With cloud_wait > 0
-wall seconds (config/graph.yaml) it first waits up to that long until that cloud is known: one stamped
-with the state or any later one has come (the simulator publishes them in stamp order), so that a
-lockstep frame is the same whatever arrives first, the state or its cloud. When no joint state has come for
-resend_period wall seconds
-(a lockstep graph waiting, perhaps for a frame that a reader not yet matched at start-up missed), the
-newest frame is published again, unchanged. Rendering runs on
-its own thread: when it falls behind, it renders the newest due state and skips the ones in between,
-as a real camera drops frames. Bad input (a cloud without x/y/z, NaN joints, an inconsistent mesh or
-heightfield, an unexpected frame) is logged and skipped. On hardware the real cameras publish the
-same topics instead.
+the flange frame), and the latched episode (regolith_msgs/Episode). Publishes per camera
+camera_<name>/depth/image_raw (sensor_msgs/Image 32FC1, metres, REP 118: +inf no return, -inf too
+close, NaN invalid) and camera_<name>/depth/camera_info, in frame camera_<name>_optical_frame,
+stamped with the sim time of the joint state it rendered. Which state gets a frame (one per 1/rate of
+sim time), which cloud it shows, how long it waits for that cloud (cloud_wait) and when the newest
+frame goes again (resend_period) is regolith_sim.depth_frames.FrameSchedule's (no ROS). Rendering runs
+on its own thread: when it falls behind, it renders the newest due state and skips the ones in
+between, as a real camera drops frames. Bad input (a cloud without x/y/z, NaN joints, an inconsistent
+mesh or heightfield, an unexpected frame) is logged and skipped. On hardware the real cameras publish
+the same topics instead.
 """
 
 from __future__ import annotations
 
-import collections
 import dataclasses
-import sys
 import threading
 import time
 
@@ -37,45 +29,13 @@ from regolith_msgs.msg import Episode, Heightfield, ToolGeometry
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
 from regolith_ros.stamps import stamp_to_ns
+from regolith_sim.depth_frames import FrameSchedule
+from regolith_sim.nodes.camera_messages import camera_info, depth_image, heightfield_from_msg
 from regolith_sim.nodes.conversions import cloud_to_points, tool_mesh_arrays
 from regolith_sim.nodes.parameters import DEPTH_CAMERA, CameraParameters, DepthCameraConfig, declare, declare_config
-from regolith_sim.render import CameraConfig, DepthRenderer, HeightField, NoiseConfig, RendererConfig
+from regolith_sim.render import CameraConfig, DepthRenderer, NoiseConfig, RendererConfig
 
 CLOUD_READER_QOS = IMAGE_QOS  # reliable, keep last 5: more than the simulator's 2, room while rendering
-CLOUD_HISTORY = 16  # clouds kept to find the one that matches a joint state's stamp
-
-
-def heightfield_from_msg(msg: Heightfield) -> HeightField:
-    """Heightfield message -> HeightField (validated by the renderer). Raises ValueError."""
-    if msg.width < 2 or msg.height < 2 or len(msg.heights) != msg.width * msg.height:
-        raise ValueError(f"heightfield of {msg.width} x {msg.height} samples has {len(msg.heights)} heights")
-    heights = np.asarray(msg.heights, dtype=np.float32).reshape(msg.height, msg.width)
-    return HeightField(heights, (msg.origin.x, msg.origin.y), msg.cell_size)
-
-
-def camera_info(camera, stamp) -> CameraInfo:
-    info = CameraInfo()
-    info.header.stamp = stamp
-    info.header.frame_id = camera.frame_id
-    info.height, info.width = camera.height, camera.width
-    info.distortion_model = "plumb_bob"
-    info.d = camera.D.tolist()
-    info.k = camera.K.ravel().tolist()
-    info.r = camera.R.ravel().tolist()
-    info.p = camera.P.ravel().tolist()
-    return info
-
-
-def depth_image(depth: np.ndarray, stamp, frame_id: str) -> Image:
-    msg = Image()
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame_id
-    msg.height, msg.width = depth.shape
-    msg.encoding = "32FC1"
-    msg.is_bigendian = int(sys.byteorder == "big")
-    msg.step = 4 * depth.shape[1]
-    msg.data = np.ascontiguousarray(depth, dtype=np.float32).tobytes()
-    return msg
 
 
 class DepthCameraNode(Node):
@@ -83,8 +43,8 @@ class DepthCameraNode(Node):
         super().__init__("depth_camera")
         c = self.config = declare_config(self, DepthCameraConfig, DEPTH_CAMERA)
         self.joint_names, self.world_frame, self.flange_frame = list(c.joint_names), c.world_frame, c.flange_frame
-        self.period_ns = round(1e9 / c.rate) if c.rate > 0 else 0
-        self.cloud_wait, self.resend_period = c.cloud_wait, c.resend_period
+        # which state gets a frame, showing which cloud (under _lock)
+        self.schedule = FrameSchedule(c.rate, cloud_wait=c.cloud_wait, resend_period=c.resend_period)
         noise = NoiseConfig(depth_coefficient=c.noise.depth_coefficient, dropout=c.noise.dropout, seed=c.noise.seed)
         config = RendererConfig(cameras=self._camera_configs(c), particle_radius=c.particle_radius, arm=c.draw_arm,
                                 pedestal=c.pedestal, pedestal_height=c.pedestal_height,
@@ -92,16 +52,10 @@ class DepthCameraNode(Node):
         self.renderer = DepthRenderer(config, num_envs=1)
         self.renderer.render()  # compiles (or loads) the kernels now, not on the first frame
 
-        self._lock = threading.Condition()  # guards the fields below (never held while rendering)
+        self._lock = threading.Condition()  # guards the schedule (never held while rendering)
         self._render_lock = threading.Lock()  # guards the renderer's scene
-        self._clouds: collections.deque = collections.deque(maxlen=CLOUD_HISTORY)  # (stamp ns, (N, 3))
-        self._pending = None  # (stamp ns, stamp msg, q) of the newest due joint state
-        self._next_ns: int | None = None
-        self._last_state_ns: int | None = None
-        self._last_state_wall = time.monotonic()
-        self._last_frame = None  # (stamp msg, depth (C, H, W)) of the newest published frame
         self._stop = threading.Event()
-        self.frames = self.skipped = self.rejected = self.resent = self.missing_clouds = 0
+        self.rejected = 0
         self._last_warned: dict[str, float] = {}
 
         self._image_pubs, self._info_pubs = [], []
@@ -169,19 +123,9 @@ class DepthCameraNode(Node):
         except ValueError as err:
             self._reject("joint state", err)
             return
-        t_ns = stamp_to_ns(msg.header.stamp)
         with self._lock:
-            self._last_state_wall = time.monotonic()
-            if self._last_state_ns is not None and t_ns < self._last_state_ns:
-                self._next_ns = None  # time went back: a restarted simulator or a replay, start over
-            self._last_state_ns = t_ns
-            if self._next_ns is not None and t_ns < self._next_ns:
-                return
-            self._next_ns = t_ns + 1 if self.period_ns == 0 else (t_ns // self.period_ns + 1) * self.period_ns
-            if self._pending is not None:
-                self.skipped += 1
-            self._pending = (t_ns, msg.header.stamp, q)
-            self._lock.notify_all()
+            if self.schedule.state(stamp_to_ns(msg.header.stamp), (msg.header.stamp, q)):
+                self._lock.notify_all()
 
     def _on_cloud(self, msg: PointCloud2) -> None:
         try:
@@ -192,23 +136,15 @@ class DepthCameraNode(Node):
             self._reject("point cloud", err)
             return
         points = points[np.all(np.isfinite(points), axis=1)]  # unorganized clouds may carry NaN holes
-        t_ns = stamp_to_ns(msg.header.stamp)
         with self._lock:
-            if self._clouds and t_ns < self._clouds[-1][0]:
-                self._clouds.clear()  # time went back: the old clouds belong to another run (a restart)
-            self._clouds.append((t_ns, points))
+            self.schedule.cloud(stamp_to_ns(msg.header.stamp), points)
             self._lock.notify_all()
 
     def _on_episode(self, msg: Episode) -> None:
-        """A new episode (the simulator's latched /episode, before its first state): the earlier
-        episodes' clouds are dropped, and its first state gets a frame, then every 1/rate."""
+        """The simulator's latched /episode, before its first state (FrameSchedule.episode)."""
         start = stamp_to_ns(msg.header.stamp)
         with self._lock:
-            kept = [cloud for cloud in self._clouds if cloud[0] >= start]
-            self._clouds.clear()
-            self._clouds.extend(kept)
-            if self._last_state_ns is None or self._last_state_ns < start:  # (none of its states yet)
-                self._next_ns = start
+            self.schedule.episode(start)
         self.get_logger().info(f"episode {msg.episode_id} from t={start * 1e-9:.3f} s (tool {msg.tool!r})")
 
     def _on_terrain(self, msg: Heightfield) -> None:
@@ -237,50 +173,34 @@ class DepthCameraNode(Node):
         self.get_logger().info(f"tool {msg.name!r}: {len(vertices)} vertices, {len(faces)} triangles")
 
     # ------------------------------------------------------------------------------ rendering
-    def _cloud_known(self, t_ns: int) -> bool:
-        return bool(self._clouds) and self._clouds[-1][0] >= t_ns
-
-    def _cloud_for(self, t_ns: int):
-        """The newest cloud not newer than t_ns (None: none yet)."""
-        for stamp, points in reversed(self._clouds):
-            if stamp <= t_ns:
-                return points
-        return None
-
     def _render_loop(self) -> None:
+        schedule = self.schedule
         while not self._stop.is_set():
             with self._lock:
-                while self._pending is None and not self._stop.is_set():
+                while schedule.pending is None and not self._stop.is_set():
                     self._lock.wait(0.1)
-                    if self._pending is None and self._resend_due():
+                    if schedule.pending is None and schedule.resend_due():
                         self._lock.release()
                         try:
-                            self._publish(*self._last_frame)
+                            self._publish(*schedule.last_frame)
                         except Exception:
                             if not self.context.ok():
                                 return  # shutting down mid-resend (see the render path below)
                             raise
                         finally:
                             self._lock.acquire()
-                        self.resent += 1
-                        self._last_state_wall = time.monotonic()  # again after one more period
+                        schedule.was_resent()
                 if self._stop.is_set():
                     return
-                t_ns, stamp, q = self._pending
-                self._pending = None
-                # The cloud this frame shows is the newest one not newer than the state; it is known
-                # once one stamped t or later has come (one publisher, in stamp order, reliable):
-                # rendering before that would show whichever cloud happened to arrive first.
-                deadline = time.monotonic() + self.cloud_wait
-                while (self.cloud_wait > 0 and not self._cloud_known(t_ns)
-                       and time.monotonic() < deadline and not self._stop.is_set()):
-                    self._lock.wait(min(0.01, max(deadline - time.monotonic(), 0.0)))
-                if self.cloud_wait > 0 and not self._cloud_known(t_ns) and not self._stop.is_set():
-                    self.missing_clouds += 1
+                t_ns, (stamp, q) = schedule.take()
+                since = schedule.clock()
+                while not self._stop.is_set() and (left := schedule.wait_left(t_ns, since)) > 0:
+                    self._lock.wait(min(0.01, left))
+                if not self._stop.is_set() and schedule.missing(t_ns):
                     self.get_logger().warn(
-                        f"no cloud stamped t={t_ns * 1e-9:.3f} s or later within cloud_wait {self.cloud_wait} s "
-                        f"(#{self.missing_clouds}); rendering the newest older one", throttle_duration_sec=2.0)
-                points = self._cloud_for(t_ns)
+                        f"no cloud stamped t={t_ns * 1e-9:.3f} s or later within cloud_wait {schedule.cloud_wait} s "
+                        f"(#{schedule.missing_clouds}); rendering the newest older one", throttle_duration_sec=2.0)
+                points = schedule.cloud_for(t_ns)
             try:
                 with self._render_lock:
                     depth = self.renderer.render(q, None if points is None or len(points) == 0 else points[None])[0]
@@ -293,14 +213,10 @@ class DepthCameraNode(Node):
                 if not self.context.ok():
                     return  # shutting down (SIGINT ends the context before this thread is stopped)
                 raise
-            self._last_frame = (stamp, depth)
-            self.frames += 1
-            if self.frames == 1:
+            with self._lock:
+                frames = schedule.published((stamp, depth))
+            if frames == 1:
                 self.get_logger().info(f"first frame at t={t_ns * 1e-9:.3f} s")
-
-    def _resend_due(self) -> bool:
-        return (self.resend_period > 0 and self._last_frame is not None
-                and time.monotonic() - self._last_state_wall > self.resend_period)
 
     def _publish(self, stamp, depth: np.ndarray) -> None:
         for c, cam in enumerate(self.renderer.cameras):
@@ -316,14 +232,16 @@ class DepthCameraNode(Node):
 
 def _ready(node: DepthCameraNode) -> None:
     cams = ", ".join(f"{c.name} {c.width}x{c.height}" for c in node.renderer.cameras)
-    rate = f"{1e9 / node.period_ns:g} Hz of sim time" if node.period_ns else "every joint state"
+    period_ns = node.schedule.period_ns
+    rate = f"{1e9 / period_ns:g} Hz of sim time" if period_ns else "every joint state"
     node.get_logger().info(f"depth camera ready: {cams} on {node.renderer.device}, {rate}")
 
 
 def _stopped(node: DepthCameraNode, executor) -> None:
     node.stop()
-    node.get_logger().info(f"done: {node.frames} frames, {node.skipped} skipped, "
-                           f"{node.rejected} rejected inputs, {node.resent} frames sent again")
+    s = node.schedule
+    node.get_logger().info(f"done: {s.frames} frames, {s.skipped} skipped, "
+                           f"{node.rejected} rejected inputs, {s.resent} frames sent again")
 
 
 def main(args=None) -> int:
