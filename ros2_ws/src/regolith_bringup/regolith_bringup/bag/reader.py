@@ -390,7 +390,7 @@ def read_summary(path: str) -> Optional[BagSummary]:
                     for record in reader.iter_metadata():
                         metadata[record.name] = record.metadata
                 except _PARSE_ERRORS:
-                    pass  # a damaged metadata record (in the data section) costs only itself
+                    pass  # a damaged metadata record ends the metadata read; those before it stand, messages need none
                 return BagSummary(dict(summary.schemas), dict(summary.channels), summary.statistics,
                                   sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset),
                                   metadata)
