@@ -1,5 +1,6 @@
 """regolith_ros: the QoS profiles equal docs/interfaces.md's, stamps convert as rclpy does, a typed
-config declares one read-only parameter per field, and run_node's exit codes and shutdown."""
+config declares one read-only parameter per field, a polled subscription is taken by its owner's
+thread and never by the executor, and run_node's exit codes and shutdown."""
 
 from __future__ import annotations
 
@@ -86,6 +87,54 @@ def test_declare_config_declares_every_field_read_only_and_builds_the_config(nod
         P.declare_config(node_factory(rate_hz=-1.0), _Config, _RULES)
     with pytest.raises(ValueError, match="no rule"):
         P.declare_config(node_factory(), _Config, P.NodeRules("toy", {"rate_hz": P.positive}))
+
+
+def test_a_polled_subscription_is_taken_by_its_owners_thread_never_by_the_executor(node_factory):
+    import threading
+
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Int32
+
+    from regolith_ros.polled import PolledSubscription
+    from regolith_ros.qos import STATE_QOS
+
+    writer, reader = node_factory(), node_factory()
+    got = []
+    sub = PolledSubscription(reader, Int32, "/polled_test", STATE_QOS,
+                             lambda msg: got.append((msg.data, threading.current_thread())))
+    pub = writer.create_publisher(Int32, "/polled_test", STATE_QOS)
+    executor = SingleThreadedExecutor(context=writer.context)
+    executor.add_node(writer)
+    executor.add_node(reader)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while sub.get_publisher_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sub.topic_name == "/polled_test" and sub.get_publisher_count() == 1
+        for k in range(3):
+            pub.publish(Int32(data=k))
+        time.sleep(0.3)  # the executor spins all the while
+        assert got == []  # ... and never took them
+        taken, deadline = 0, time.monotonic() + 10.0
+        while taken < 3 and time.monotonic() < deadline:
+            taken += sub.take(timeout=1.0)
+        assert taken == 3 and got == [(k, threading.current_thread()) for k in range(3)]
+
+        began = time.monotonic()
+        assert sub.take(timeout=0.2) == 0 and 0.15 < time.monotonic() - began < 2.0  # nothing: the timeout
+        threading.Timer(0.1, sub.wake).start()
+        began = time.monotonic()
+        assert sub.take(timeout=5.0) == 0 and time.monotonic() - began < 2.0  # woken early
+        pub.publish(Int32(data=7))
+        deadline = time.monotonic() + 10.0
+        while len(got) < 4 and time.monotonic() < deadline:
+            sub.take(timeout=0.5)
+        assert got[-1][0] == 7  # still works after a wake
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=2.0)
 
 
 def test_a_renamed_parameter_is_refused_naming_the_new_one(node_factory):

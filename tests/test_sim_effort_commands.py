@@ -127,3 +127,73 @@ def test_free_running_applies_the_latest_fresh_command_and_holds_when_it_goes_st
     book.receive(NAMES, np.full(7, 3.0), 12 * MS)
     tau, transition = ask(book, 16 * MS)
     assert tau.tolist() == [3.0] * 7 and not transition.holding and book.missed == 0
+
+
+# ------------------------------------------------------------------------------ the caller's own input (take)
+class Inbox:
+    """A stand-in for regolith_ros.polled.PolledSubscription: take(timeout) hands what has come
+    (messages queued by `arrive`) to the book, else sleeps the timeout out on a fake wall clock."""
+
+    def __init__(self, book, wall):
+        self.book, self.wall, self.queue, self.timeouts = book, wall, [], []
+
+    def arrive(self, value, stamp_ns, after_takes=0):
+        self.queue.append((after_takes, value, stamp_ns))
+
+    def __call__(self, timeout):
+        self.timeouts.append(timeout)
+        ready = [m for m in self.queue if m[0] < len(self.timeouts)]
+        for m in ready:
+            self.queue.remove(m)
+            self.book.receive(NAMES, np.full(7, m[1]), m[2])
+        if not ready:
+            self.wall.now += timeout
+        return len(ready)
+
+
+def test_lockstep_takes_its_own_input_until_the_answer_comes_holding_no_lock_meanwhile():
+    wall = Wall()
+    book = EffortCommands("lockstep", NAMES, command_timeout=1.0, effort_timeout=0.1, wall=wall)
+    inbox = Inbox(book, wall)
+    inbox.arrive(1.0, 4 * MS, after_takes=2)  # the answer to an older state, then this state's
+    inbox.arrive(2.0, 8 * MS, after_takes=3)
+    locked = []
+    take = inbox.__call__
+
+    def checked(timeout):  # another thread (a reset, the executor) may take the book's lock meanwhile
+        locked.append(book._lock.acquire(blocking=False))
+        book._lock.release()
+        return take(timeout)
+
+    tau, transition = book.command_for(8 * MS, book.generation, lambda: HOLD, lambda: False, checked)
+    assert tau.tolist() == [2.0] * 7 and book.missed == 0 and transition is None
+    assert inbox.timeouts == [0.1, 0.1, 0.1, 0.1] and all(locked)  # in slices of at most 0.1 s
+    assert book.pending() == []  # the older answer went with it
+
+
+def test_lockstep_take_times_out_into_a_miss_and_a_reset_during_a_take_ends_the_wait():
+    wall = Wall()
+    book = EffortCommands("lockstep", NAMES, command_timeout=0.25, effort_timeout=0.1, wall=wall)
+    book.reset(0)
+    inbox = Inbox(book, wall)
+    tau, transition = book.command_for(1000 * MS, book.generation, lambda: HOLD, lambda: False, inbox)
+    assert tau.tolist() == HOLD.tolist() and book.missed == 1 and transition.holding
+    assert np.allclose(inbox.timeouts, [0.1, 0.1, 0.05])  # the last slice: what was left of the timeout
+    generation = book.generation
+
+    def reset_meanwhile(timeout):
+        book.reset(2000 * MS)
+        return 0
+
+    assert book.command_for(1004 * MS, generation, lambda: HOLD, lambda: False, reset_meanwhile) == (None, None)
+
+
+def test_free_running_takes_what_came_without_waiting():
+    wall = Wall()
+    book = EffortCommands("free_running", NAMES, command_timeout=2.0, effort_timeout=0.1, wall=wall)
+    book.reset(0)
+    inbox = Inbox(book, wall)
+    inbox.arrive(5.0, 0)
+    inbox.wall = Wall()  # what it would sleep must not move the book's clock: it does not wait at all
+    tau, _ = book.command_for(4 * MS, book.generation, lambda: HOLD, lambda: False, inbox)
+    assert tau.tolist() == [5.0] * 7 and inbox.timeouts == [0.0]

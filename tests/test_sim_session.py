@@ -161,10 +161,10 @@ def test_the_hold_damps_at_most_half_a_joints_inertia_a_step_and_adds_gravity_un
 
 def test_the_profile_and_the_log_lines():
     profile = StepProfile()
-    profile.add(True, 0.0, 0.001, 0.003, 0.007)  # a control tick: 4 ms waited
-    profile.add(False, 1.0, 1.001, 1.002, 1.003)  # between: 1 ms
+    profile.add(True, 0.0, 0.001, 0.003, 0.007, 0.0015)  # a control tick: 4 ms waited
+    profile.add(False, 1.0, 1.001, 1.002, 1.003, 0.0009)  # between: 1 ms
     profile.outputs(0.004)
-    assert profile.summary(steps=2) == ("a step (ms): state 1.00, particles 1.50, arms and outputs 2.00; "
+    assert profile.summary(steps=2) == ("a step (ms): state 1.00, particles 1.50 (CPU 1.20), arms and outputs 2.00; "
                                         "waited for the effort command 4.00 at control ticks, 1.00 between")
     info = {"episode_id": 3, "seed": 9, "tool": "spade", "terrain": "flat", "density": 1500.2, "friction": 0.5,
             "cohesion": 0.01, "gravity": 1.62}

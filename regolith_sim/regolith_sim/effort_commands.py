@@ -1,7 +1,8 @@
 """The simulator's book of effort commands: which joint torques the robot applies at each physics step.
 
-Pure logic, no ROS: the simulator node feeds it the commands it receives (any thread) and asks it,
-on the stepping thread, for the torque answering each state it published.
+Pure logic, no ROS: the simulator node feeds it the commands it receives and asks it, on the
+stepping thread, for the torque answering each state it published (receive() from any thread, or
+from the stepping thread itself through command_for's `take`).
 
 - lockstep: the command for the state stamped t is the one stamped t (answers are kept by stamp;
   taking one drops those older). The stepping thread waits for it up to `command_timeout` wall
@@ -72,34 +73,39 @@ class EffortCommands:
 
     # ------------------------------------------------------------------------------ per step (stepping thread)
     def command_for(self, t_ns: int, generation: int, hold: Callable[[], np.ndarray],
-                    stopping: Callable[[], bool]) -> tuple[np.ndarray | None, Transition | None]:
+                    stopping: Callable[[], bool], take: Callable[[float], int] | None = None,
+                    ) -> tuple[np.ndarray | None, Transition | None]:
         """The torques answering the state stamped t_ns (None if a reset came since `generation` was
         read), and the hold's Transition if this step starts or ends one. `hold()` gives the safe hold;
-        while `stopping()` a lockstep wait ends with the hold and counts no miss."""
+        while `stopping()` a lockstep wait ends with the hold and counts no miss. take(timeout): the
+        caller's own input (e.g. regolith_ros.polled), which hands what came to receive(), waiting up
+        to timeout s for something; None: receive() is called by other threads, and this waits."""
         if self.mode == "free_running":
+            if take is not None:
+                take(0.0)
             with self._lock:
                 return self.watchdog.select(t_ns * 1e-9, self.wall(), hold())
         deadline = self.wall() + self.command_timeout
-        tau = None
-        with self._lock:
-            while t_ns not in self._answers:
+        while True:
+            with self._lock:
+                if t_ns in self._answers:
+                    tau = self._answers.pop(t_ns)
+                    for stale in [k for k in self._answers if k < t_ns]:
+                        del self._answers[stale]
+                    return tau, self.watchdog.applied(t_ns * 1e-9)
                 if self.generation != generation:
                     return None, None
-                remaining = deadline - self.wall()
                 if stopping():
                     return hold(), None
+                remaining = deadline - self.wall()
                 if remaining <= 0:
                     self.missed += 1
-                    transition = self.watchdog.missed(t_ns * 1e-9, f"no effort command for t={t_ns * 1e-9:.3f} s "
-                                                                   f"within command_timeout {self.command_timeout} s")
-                    break
-                self._lock.wait(min(remaining, 0.1))  # (a bounded wait: stopping() is polled)
-            else:
-                tau = self._answers.pop(t_ns)
-                for stale in [k for k in self._answers if k < t_ns]:
-                    del self._answers[stale]
-                transition = self.watchdog.applied(t_ns * 1e-9)
-        return (hold() if tau is None else tau), transition
+                    return hold(), self.watchdog.missed(t_ns * 1e-9, f"no effort command for t={t_ns * 1e-9:.3f} s "
+                                                                     f"within command_timeout {self.command_timeout} s")
+                if take is None:
+                    self._lock.wait(min(remaining, 0.1))  # (a bounded wait: stopping() is polled)
+                    continue
+            take(min(remaining, 0.1))  # outside the lock: a reset may come meanwhile
 
     def pending(self) -> list[int]:
         """Lockstep: the stamps (ns) of the answers kept, oldest first."""

@@ -155,17 +155,22 @@ def episode_done(metrics: dict) -> str:
 class StepProfile:
     """Lockstep's profile: wall s waiting for effort commands [between ticks, at control ticks] (the
     policy answers those first) and the steps of each; wall s publishing the state, in the particles'
-    half and in the arms' half with its outputs."""
+    half (and the stepping thread's CPU s in it: less when it waited for the GIL or a core) and in the
+    arms' half with its outputs."""
 
     def __init__(self):
         self.waited = np.zeros(2)
         self.waited_steps = np.zeros(2, dtype=int)
         self.spent = {"state": 0.0, "particles": 0.0, "arms and outputs": 0.0}
+        self.particles_cpu = 0.0
 
-    def add(self, tick: bool, began: float, published: float, stepped: float, answered: float) -> None:
-        """One step's perf_counter readings: begun, state published, particles' half queued, answered."""
+    def add(self, tick: bool, began: float, published: float, stepped: float, answered: float,
+            particles_cpu: float = 0.0) -> None:
+        """One step's perf_counter readings: begun, state published, particles' half queued, answered;
+        the thread's CPU seconds in the particles' half."""
         self.spent["state"] += published - began
         self.spent["particles"] += stepped - published
+        self.particles_cpu += particles_cpu
         self.waited[int(tick)] += answered - stepped
         self.waited_steps[int(tick)] += 1
 
@@ -175,8 +180,10 @@ class StepProfile:
 
     def summary(self, steps: int) -> str:
         wait_ms = 1e3 * self.waited / np.maximum(self.waited_steps, 1)
-        return ("a step (ms): " + ", ".join(f"{k} {1e3 * v / max(steps, 1):.2f}" for k, v in self.spent.items())
-                + f"; waited for the effort command {wait_ms[1]:.2f} at control ticks, {wait_ms[0]:.2f} between")
+        ms = {k: 1e3 * v / max(steps, 1) for k, v in self.spent.items()}
+        return (f"a step (ms): state {ms['state']:.2f}, particles {ms['particles']:.2f} (CPU "
+                f"{1e3 * self.particles_cpu / max(steps, 1):.2f}), arms and outputs {ms['arms and outputs']:.2f}"
+                f"; waited for the effort command {wait_ms[1]:.2f} at control ticks, {wait_ms[0]:.2f} between")
 
 
 def stopped(session: SimulationSession, commands) -> str:

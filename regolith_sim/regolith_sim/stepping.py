@@ -38,7 +38,7 @@ class Robot(Protocol):
 def run_steps(io: Robot, session: SimulationSession, commands, lock: threading.RLock, stopped: Callable[[], bool],
               profile: StepProfile, tool: str = "", terrain: str = "", period: float | None = None,
               perf: Callable[[], float] = time.perf_counter, wall: Callable[[], float] = time.monotonic,
-              sleep: Callable[[float], None] = time.sleep) -> None:
+              sleep: Callable[[float], None] = time.sleep, cpu: Callable[[], float] = time.thread_time) -> None:
     """Steps until stopped() or the last episode is done (first starting one unless a reset did);
     `commands`: the EffortCommands whose generation tells of resets; `period`: free running's pace."""
     with lock:
@@ -51,12 +51,13 @@ def run_steps(io: Robot, session: SimulationSession, commands, lock: threading.R
             began = perf()
             t_ns = io.publish_state()
             tick = session.loop.at_control_tick
-            published = perf()
+            published, cpu_began = perf(), cpu()
             session.loop.begin_physics_step()
             stepped = perf()
+            particles_cpu = cpu() - cpu_began  # (below its wall time: waits for the GIL or a core)
         tau = io.command_for(t_ns, generation)
         answered = perf()
-        profile.add(tick, began, published, stepped, answered)
+        profile.add(tick, began, published, stepped, answered, particles_cpu)
         with lock:
             if tau is None or generation != commands.generation:
                 continue  # a reset came in between: start over from the new episode's state

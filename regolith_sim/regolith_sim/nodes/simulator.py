@@ -50,6 +50,7 @@ from sensor_msgs.msg import JointState, PointCloud2
 from regolith_msgs.msg import Episode, ExcavationMetrics, Heightfield, JointEffortCommand, RewardTerms, ToolGeometry
 from regolith_msgs.srv import ResetEpisode
 from regolith_ros.parameters import declare_config
+from regolith_ros.polled import PolledSubscription
 from regolith_ros.qos import CLOUD_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
 from regolith_ros.stamps import ns_to_stamp, stamp_to_ns
@@ -57,7 +58,6 @@ from regolith_sim import session as core
 from regolith_sim.effort_commands import EffortCommands
 from regolith_sim.nodes import simulator_messages as messages
 from regolith_sim.nodes.conversions import heightfield_msg, points_to_cloud, tool_geometry_msg
-from regolith_sim.nodes.outbox import Outbox
 from regolith_sim.nodes.parameters import SIMULATOR, SimulatorConfig
 from regolith_sim.stepping import run_steps
 from regolith_sim.task import ExcavationTask
@@ -88,17 +88,16 @@ class SimulatorNode(Node):
         self.terrain_pub = pub(Heightfield, "terrain", LATCHED_QOS)
         self.tool_pub = pub(ToolGeometry, "tool/geometry", LATCHED_QOS)
         self.episode_pub = pub(Episode, "episode", LATCHED_QOS)
-        self.effort_sub = self.create_subscription(JointEffortCommand, "joint_effort_command", self._on_effort,
-                                                   STATE_QOS)
+        # taken by the stepping thread itself when it needs the command, not by the executor
+        # (regolith_ros.polled says why)
+        self.effort_sub = PolledSubscription(self, JointEffortCommand, "joint_effort_command", STATE_QOS,
+                                             self._on_effort)
         # only to wait for the policy at start-up: the simulator reads no command of it (the
         # action-rate term is computed where the actions are, docs/interfaces.md)
         self.command_topic = self.resolve_topic_name("osc_command")
         self.create_service(ResetEpisode, "reset_episode", self._on_reset)
         self.status_pub = pub(DiagnosticArray, "diagnostics", STATE_QOS)
 
-        # lockstep: every message goes out through one publishing thread, in order, off the stepping
-        # thread (free running publishes on it, nodes/outbox.py says why)
-        self.outbox = Outbox(threaded=self.mode == "lockstep")
         self._spinner: threading.Thread | None = None  # the executor's thread (main)
         # The simulation is touched by the stepping thread and by the reset service (executor
         # thread): _sim_lock serializes them; a reset ends a pending wait for a command (generation).
@@ -135,7 +134,8 @@ class SimulatorNode(Node):
     def start_episode(self, seed: int, tool: str, terrain: str) -> dict:
         info = self.session.start_episode(seed, tool, terrain)
         self.commands.reset(self.session.start_ns)
-        stamp, send = ns_to_stamp(self.session.start_ns), self.outbox.send
+        self.effort_sub.wake()  # a stepping thread waiting for the old episode's command starts over
+        stamp, send = ns_to_stamp(self.session.start_ns), self.send
         send(self.episode_pub, messages.episode_msg(info, stamp))  # first: what starts, before its parts
         grid = self.task.sim.granular.terrains[0]
         send(self.terrain_pub, heightfield_msg(grid.origin, grid.cell, grid.heights, stamp, self.frame_id))
@@ -144,7 +144,6 @@ class SimulatorNode(Node):
         self.publish_status(stamp)
         # Lockstep determinism needs the controller to mount this tool before it answers the first
         # state: wait until every matched reader has the geometry, then give callbacks a moment.
-        self.outbox.flush(timeout=5.0)
         for latched in (self.episode_pub, self.tool_pub, self.terrain_pub):
             if not latched.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0)):
                 self.get_logger().warn(f"{latched.topic_name}: not acknowledged by all readers within 5 s")
@@ -152,36 +151,46 @@ class SimulatorNode(Node):
         self.get_logger().info(core.episode_started(info))
         return info
 
+    def send(self, publisher, msg) -> None:
+        """Publish on this thread. Publishing from a second thread beside the stepping one (an outbox
+        tried until 2026-12-25) cost more in GIL hand-overs during the particles' half than it hid:
+        13.7 against 11.5 ms of that half a step (docs/benchmarks.md, "Graph")."""
+        try:
+            publisher.publish(msg)
+        except Exception:  # noqa: BLE001 (a context shut down from outside: nothing can go out)
+            if rclpy.ok():
+                raise
+
     def publish_state(self) -> int:
         t_ns = self.session.now_ns()
         stamp = ns_to_stamp(t_ns)
-        self.outbox.send(self.clock_pub, Clock(clock=stamp))
+        self.send(self.clock_pub, Clock(clock=stamp))
         state, external = messages.joint_states(self.joint_names, self.task.sim.arms[0], stamp)
-        self.outbox.send(self.state_pub, state)
-        self.outbox.send(self.external_pub, external)
+        self.send(self.state_pub, state)
+        self.send(self.external_pub, external)
         return t_ns
 
     def publish_cloud(self, stamp) -> None:
         granular = self.task.sim.granular
-        self.outbox.send(self.cloud_pub, points_to_cloud(granular.env_positions(0), stamp, self.frame_id,
-                                                         velocities=granular.env_velocities(0)))
+        self.send(self.cloud_pub, points_to_cloud(granular.env_positions(0), stamp, self.frame_id,
+                                                  velocities=granular.env_velocities(0)))
 
     def publish_status(self, stamp) -> None:
         """The robot's status on diagnostics: whether it applies effort commands or holds, and why."""
-        self.outbox.send(self.status_pub, messages.status_msg(*self.commands.status(), stamp))
+        self.send(self.status_pub, messages.status_msg(*self.commands.status(), stamp))
 
     def publish_outputs(self, out: core.StepOutputs) -> None:
         """What the session says is due after a physics step, in this order (a recording's)."""
         stamp = ns_to_stamp(out.stamp_ns)
-        self.outbox.send(self.wrench_pub, messages.wrench_msg(self.task.sim.last_tool_wrench[0], stamp,
-                                                              self.frame_id))
+        self.send(self.wrench_pub, messages.wrench_msg(self.task.sim.last_tool_wrench[0], stamp,
+                                                       self.frame_id))
         if out.terms is not None:
-            self.outbox.send(self.reward_pub, messages.reward_msg(out.terms, self.session.episode_info["episode_id"],
-                                                                  stamp))
+            self.send(self.reward_pub, messages.reward_msg(out.terms, self.session.episode_info["episode_id"],
+                                                           stamp))
         if out.cloud:
             self.publish_cloud(stamp)
         if out.metrics is not None:
-            self.outbox.send(self.metrics_pub, messages.metrics_msg(out.metrics, stamp, out.episode_done))
+            self.send(self.metrics_pub, messages.metrics_msg(out.metrics, stamp, out.episode_done))
             if out.episode_done:
                 self.get_logger().info(core.episode_done(out.metrics))
             else:
@@ -191,7 +200,7 @@ class SimulatorNode(Node):
     def command_for(self, t_ns: int, generation: int):
         """The effort command answering the state stamped t_ns; None if a reset came meanwhile."""
         tau, transition = self.commands.command_for(t_ns, generation, self.session.hold_torque,
-                                                    lambda: not rclpy.ok() or self._stop.is_set())
+                                                    lambda: not rclpy.ok() or self._stop.is_set(), self.effort_sub.take)
         if transition is not None:  # a hold starts or ends: once in the log, and on diagnostics at once
             if transition.holding:  # (rclpy wants one severity per call site)
                 self.get_logger().warn(transition.message)
@@ -244,14 +253,12 @@ class SimulatorNode(Node):
         run_steps(self, self.session, self.commands, self._sim_lock, lambda: stop.is_set() or not rclpy.ok(),
                   self.profile, self.config.tool, self.config.terrain, period)
         self.publish_state()  # the final state, so nodes see the episode's end
-        self.outbox.flush(timeout=5.0)
 
     def destroy_node(self):
         # after run_node's executor.shutdown: its spinning thread ends before the node goes (a thread
         # still in rclpy at exit aborts the process: "terminate called without an active exception")
         if self._spinner is not None:
             self._spinner.join(timeout=2.0)
-        self.outbox.close()  # what is queued goes out first
         super().destroy_node()
 
 
@@ -266,7 +273,6 @@ def _run(node: SimulatorNode, executor, stop: threading.Event) -> int:
     node.run(stop)
     node.get_logger().info(core.stopped(node.session, node.commands))
     node.get_logger().info(node.profile.summary(node.session.steps))
-    node.outbox.flush(timeout=5.0)
     time.sleep(0.5)  # let the last reliable messages go out
     return 0
 
@@ -276,7 +282,7 @@ def main(args=None) -> int:
     # the physics loop may be publishing or a reset callback still running (the simulator died with
     # SIGSEGV on SIGINT once in a clean CI run). A stop request ends the loop at the next step; a
     # reset in progress (it waits for its latched messages to be acknowledged) ends before the
-    # executor (shutdown_timeout), then the outbox publishes what is left.
+    # executor (shutdown_timeout).
     return run_node(SimulatorNode, args, name="simulator", spin=_run, shutdown_timeout=6.0, stream=sys.stdout)
 
 
