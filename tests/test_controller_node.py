@@ -355,7 +355,7 @@ def test_a_new_episode_ends_the_previous_one(ros_env, processes, announced):
                 episodes.publish(episode)
             tools.publish(tool_geometry(t_ns, name))
             assert plant.spin_until(lambda: processes.output(proc).count("mounted") >= count and (
-                not announced or processes.output(proc).count("starts at") >= count), 10.0)
+                not announced or processes.output(proc).count(": a fresh controller") >= count), 10.0)
 
         def first_step(t_ns: int, q) -> JointEffortCommand:
             plant.state_pub.publish(joint_state(t_ns, q))
@@ -382,8 +382,24 @@ def test_a_new_episode_ends_the_previous_one(ros_env, processes, announced):
         fresh = first_step(2 * period, q_new)
         assert after_reset.status == fresh.status == TRACKING
         np.testing.assert_allclose(after_reset.effort, fresh.effort, rtol=0, atol=1e-9)
+        if announced:  # garbage announcements change nothing: had the first been taken, every
+            # command until t=1000 s would be dropped as stale and the arm held
+            for count, (sec, nanosec) in enumerate(((1000, 0), (0, 1_500_000_000)), 1):
+                garbage = Episode(episode_id=99, tool="third")
+                garbage.header.stamp.sec, garbage.header.stamp.nanosec = sec, nanosec
+                episodes.publish(garbage)  # (one at a time: the reader keeps the last only)
+                assert plant.spin_until(lambda: f"episode 99 rejected (#{count})" in processes.output(proc), 10.0), \
+                    processes.output(proc)[-2000:]
+            t = 3 * period
+            plant.state_pub.publish(joint_state(t, q_new))
+            assert plant.spin_until(lambda: t in plant.poses, 10.0)
+            plant.command_pub.publish(command(t, translation=(0.02, -0.01, 0.015)))
+            assert plant.spin_until(lambda: plant.answer(t) is not None, 10.0)
+            assert plant.answer(t).status == TRACKING
         processes.stop(proc)
-        assert "1 stale dropped" in processes.output(proc), processes.output(proc)[-2000:]
+        out = processes.output(proc)
+        assert "1 stale dropped" in out, out[-2000:]
+        assert out.count(": a fresh controller") == (3 if announced else 0), out[-2000:]  # (the garbage started none)
     finally:
         plant.close()
 

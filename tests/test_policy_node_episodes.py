@@ -185,19 +185,28 @@ def test_each_episode_restarts_the_agent_at_its_own_start_and_episodes_do_not_mi
 def test_a_malformed_episode_is_logged_and_survived(policy, processes):
     """An Episode with nothing but a stamp in it (id 0, no tool or terrain name, a negative seed) and
     that stamp off the control ticks: the node says so and lives on. It reads only the stamp: the
-    episode begins at the first tick at or after it, the ticks before it stay the running episode's."""
+    episode begins at the first tick at or after it, the ticks before it stay the running episode's.
+    Garbage stamps (far after the newest state, or not a valid time) are rejected: nothing resets."""
     proc, sim = policy
     sim.announce(episode(1, T1))
     first = action(sim.tick(T1))
     later = T1 + 3 * S + TICK
     insert = action(sim.tick(later))
     start = later + 2 * S + TICK // 2  # between two ticks
+    assert np.array_equal(action(sim.tick(start - TICK // 2 - TICK)), insert)
+    far, bad = episode(7, start + 100 * S), episode(8, T1)
+    bad.header.stamp.nanosec = 1_500_000_000
+    for garbage in (far, bad):
+        sim.announce(garbage)
     sim.announce(episode(0, start, tool="", seed=-1))
     assert np.array_equal(action(sim.tick(start - TICK // 2)), insert)  # before it: episode 1 still
     assert np.array_equal(action(sim.tick(start + TICK // 2)), first)  # the first tick after: a fresh agent
     assert proc.poll() is None
     out = processes.output(proc)
     assert f"episode 0 (tool '', seed -1) starts at t={start * 1e-9:.3f} s" in out, out[-3000:]
+    assert "episode 7 rejected (#1): starts at t=115.030 s, 100.030 s after the newest joint state" in out, out[-3000:]
+    assert "episode 8 rejected (#2): malformed stamp sec=10 nanosec=1500000000" in out, out[-3000:]
+    assert "episode 7 (tool" not in out and "episode 8 (tool" not in out
     assert "Traceback" not in out
     assert processes.stop(proc) == 0
 

@@ -1,6 +1,7 @@
 """regolith_ros: the QoS profiles equal docs/interfaces.md's, stamps convert as rclpy does, a typed
 config declares one read-only parameter per field, a polled subscription is taken by its owner's
-thread and never by the executor, and run_node's exit codes and shutdown."""
+thread and never by the executor, garbage episode announcements are rejected, and run_node's exit
+codes and shutdown."""
 
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 
 from regolith_ros import parameters as P
+from regolith_ros.episodes import EpisodeAnnouncements, checked_stamp_ns
 from regolith_ros.qos import TOPIC_QOS, describe
 from regolith_ros.stamps import ns_to_stamp, stamp_to_ns
 
@@ -74,6 +76,42 @@ def node_factory():
     for node in nodes:
         node.destroy_node()
     rclpy.shutdown(context=ctx)
+
+
+def _episode(episode_id: int, sec: int, nanosec: int = 0):
+    return types.SimpleNamespace(episode_id=episode_id,
+                                 header=types.SimpleNamespace(stamp=types.SimpleNamespace(sec=sec, nanosec=nanosec)))
+
+
+def test_garbage_episode_announcements_are_rejected_and_restarts_taken():
+    period = 20_000_000
+    episodes = EpisodeAnnouncements()  # (1 s of lead at most)
+    assert episodes.take(_episode(1, 0)) == 0  # nothing seen yet: any well-formed start
+    for t in range(0, 5_000_000_000, 4_000_000):  # 5 s of states at 250 Hz
+        episodes.state(t)
+    newest = 4_996_000_000
+    with pytest.raises(ValueError, match=r"episode 9 rejected \(#1\).*1000.000 s.*995.004 s after the newest"):
+        episodes.take(_episode(9, 1000))
+    with pytest.raises(ValueError, match=r"rejected \(#2\): malformed stamp sec=5 nanosec=1000000000"):
+        episodes.take(_episode(2, 5, 1_000_000_000))
+    with pytest.raises(ValueError, match="malformed stamp sec=-1"):
+        episodes.take(_episode(2, -1))
+    assert episodes.rejected == 3
+    # at the edge: a start exactly 1 s after the newest state is taken, 1 ns later is not
+    edge = newest + 1_000_000_000
+    with pytest.raises(ValueError):
+        episodes.take(_episode(2, *divmod(edge + 1, 1_000_000_000)))
+    assert episodes.take(_episode(2, *divmod(edge, 1_000_000_000))) == edge
+    # a garbage state at 0 does not tighten the check (the largest stamp counts)
+    episodes.state(0)
+    assert episodes.take(_episode(3, *divmod(edge + period, 1_000_000_000))) == edge + period
+    # a restarted simulator: time goes back to 0, the same id and start as the first run's
+    assert episodes.take(_episode(1, 0)) == 0
+    episodes.state(0)
+    assert episodes.take(_episode(2, 0, 5 * period)) == 5 * period
+    with pytest.raises(ValueError, match="must be > 0"):
+        EpisodeAnnouncements(0)
+    assert checked_stamp_ns(types.SimpleNamespace(sec=3, nanosec=7)) == 3_000_000_007
 
 
 def test_declare_config_declares_every_field_read_only_and_builds_the_config(node_factory):

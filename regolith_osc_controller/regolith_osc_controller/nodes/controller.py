@@ -26,6 +26,7 @@ from regolith_osc_controller.nodes.messages import command_target, effort_messag
 from regolith_osc_controller.nodes.parameters import CONTROLLER, ControllerNodeConfig
 from regolith_osc_controller.osc import Status
 from regolith_osc_controller.session import CommandIn, ControllerSession, StateIn
+from regolith_ros.episodes import EpisodeAnnouncements
 from regolith_ros.logs import NodeLog
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
@@ -46,6 +47,7 @@ class ControllerNode(Node):
         self.effort_pub = self.create_publisher(JointEffortCommand, "joint_effort_command", STATE_QOS)
         self.pose_pub = self.create_publisher(PoseStamped, "ee_pose", STATE_QOS)
         # first: an episode (or its tool) and its first state both waiting are taken in creation order
+        self.episodes = EpisodeAnnouncements()  # which /episode messages are taken (garbage is not)
         self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
         if nc.follow_tool_geometry:
             self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
@@ -65,6 +67,7 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------------------ messages in
     def _on_joint_state(self, msg: JointState) -> None:
+        self.episodes.state(stamp_to_ns(msg.header.stamp))
         self.session.joint_state(StateIn(msg.header.stamp, stamp_to_ns(msg.header.stamp), msg.name, msg.position,
                                          msg.velocity))
 
@@ -76,7 +79,12 @@ class ControllerNode(Node):
         self.session.command(CommandIn(stamp_to_ns(msg.header.stamp), target, error))
 
     def _on_episode(self, msg: Episode) -> None:
-        self.session.new_episode(stamp_to_ns(msg.header.stamp), f"episode {msg.episode_id} (tool {msg.tool!r})")
+        try:
+            start = self.episodes.take(msg)
+        except ValueError as err:  # garbage: the episode going on goes on
+            self.get_logger().error(str(err))
+            return
+        self.session.new_episode(start, f"episode {msg.episode_id} (tool {msg.tool!r})")
 
     def _on_tool(self, msg: ToolGeometry) -> None:
         try:

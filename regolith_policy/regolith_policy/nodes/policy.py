@@ -34,6 +34,7 @@ from regolith_policy.interface import CheckpointError
 from regolith_policy.matching import StampMatcher
 from regolith_policy.nodes.messages import JointIndex, depth_image, osc_command, reading, tool_description
 from regolith_policy.nodes.parameters import POLICY, PolicyNodeConfig
+from regolith_ros.episodes import EpisodeAnnouncements
 from regolith_ros.logs import NodeLog
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
@@ -63,6 +64,7 @@ class PolicyNode(Node):
             self.agent, self.kind = agent, type(agent).__name__
         # first: a new episode, its tool and its first state all waiting are taken in creation order,
         # and the state must see both (a later subscription hung the ROS env in 1 of 4 starts)
+        self.episodes = EpisodeAnnouncements()  # which /episode messages are taken (garbage is not)
         self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
         self.depth_keys = [k for k in getattr(self.agent, "keys", ()) if k.startswith("depth")]  # depth0, ...
@@ -88,7 +90,11 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------------------------ inputs
     def _on_episode(self, msg: Episode) -> None:
-        start = stamp_to_ns(msg.header.stamp)
+        try:
+            start = self.episodes.take(msg)
+        except ValueError as err:  # garbage: the episode going on goes on
+            self.get_logger().error(str(err))
+            return
         self.acting.new_episode(start)
         self.matcher.new_episode(start)
         self.get_logger().info(f"episode {msg.episode_id} (tool {msg.tool!r}, seed {msg.seed}) starts at "
@@ -105,6 +111,7 @@ class PolicyNode(Node):
 
     def _on_state(self, msg: JointState) -> None:
         t = stamp_to_ns(msg.header.stamp)
+        self.episodes.state(t)
         if self.matcher.add_state(t, msg):
             self._try_act(t)
 

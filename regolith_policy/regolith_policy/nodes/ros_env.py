@@ -100,6 +100,7 @@ class RosExcavationEnv:
         from regolith_msgs.msg import Episode, ExcavationMetrics, RewardTerms
         from regolith_msgs.srv import ResetEpisode
         from regolith_policy.nodes.policy import PolicyNode
+        from regolith_ros.episodes import EpisodeAnnouncements
         from regolith_ros.qos import LATCHED_QOS, STATE_QOS
         from regolith_ros.stamps import stamp_to_ns
 
@@ -123,6 +124,7 @@ class RosExcavationEnv:
         self._terms: dict[int, dict] = {}
         self._done: dict[int, dict] = {}
         self._episodes: dict[int, dict] = {}  # start stamp -> id and seed, from the latched /episode
+        self._announcements = EpisodeAnnouncements()  # garbage /episode is rejected (fed the reward stamps)
         self.node.create_subscription(RewardTerms, "reward_terms", self._on_reward, STATE_QOS, callback_group=group)
         self.node.create_subscription(ExcavationMetrics, "regolith/metrics", self._on_metrics, STATE_QOS,
                                       callback_group=group)
@@ -165,11 +167,17 @@ class RosExcavationEnv:
         t = self._stamp_to_ns(msg.header.stamp)
         with self._lock:
             self._terms[t] = dict(zip(msg.names, msg.values))
+            self._announcements.state(t)
             self._lock.notify_all()
 
     def _on_episode(self, msg) -> None:
         with self._lock:
-            self._episodes[self._stamp_to_ns(msg.header.stamp)] = {"episode_id": msg.episode_id, "seed": msg.seed}
+            try:
+                start = self._announcements.take(msg)
+            except ValueError as err:  # garbage: it would end the wait for a genuine one early
+                self.node.get_logger().error(str(err))
+                return
+            self._episodes[start] = {"episode_id": msg.episode_id, "seed": msg.seed}
             while len(self._episodes) > 16:
                 self._episodes.pop(min(self._episodes))
             self._lock.notify_all()

@@ -26,6 +26,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from regolith_msgs.msg import Episode, Heightfield, ToolGeometry
+from regolith_ros.episodes import EpisodeAnnouncements
 from regolith_ros.parameters import declare, declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
@@ -68,6 +69,7 @@ class DepthCameraNode(Node):
         self.create_subscription(PointCloud2, "regolith/points", self._on_cloud, CLOUD_READER_QOS)
         self.create_subscription(Heightfield, "terrain", self._on_terrain, LATCHED_QOS)
         self.create_subscription(ToolGeometry, "tool/geometry", self._on_tool, LATCHED_QOS)
+        self.episodes = EpisodeAnnouncements()  # which /episode messages are taken (garbage is not)
         self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
         self.frames.start()
 
@@ -113,6 +115,7 @@ class DepthCameraNode(Node):
 
     def _joint_state(self, msg: JointState) -> None:
         self.taken += 1
+        self.episodes.state(stamp_to_ns(msg.header.stamp))
         try:
             q = joint_positions(msg.name, msg.position, self.joint_names)
         except ValueError as err:
@@ -134,7 +137,11 @@ class DepthCameraNode(Node):
 
     def _on_episode(self, msg: Episode) -> None:
         """The simulator's latched /episode, before its first state (FrameSchedule.episode)."""
-        start = stamp_to_ns(msg.header.stamp)
+        try:
+            start = self.episodes.take(msg)
+        except ValueError as err:  # garbage: the episode going on goes on
+            self.get_logger().error(str(err))
+            return
         self.frames.episode(start)
         self.get_logger().info(f"episode {msg.episode_id} from t={start * 1e-9:.3f} s (tool {msg.tool!r})")
 
