@@ -9,6 +9,9 @@ bit-reproducible on one CPU): record one before and one after, then
 prints one line a topic (count, sha256 of its serialized payloads in log order, same or differs)
 and exits 0 when every topic present in either bag (less --ignore) has identical payloads, 1 when
 one differs, 2 on bad input. Log and publish times are not compared (wall-clock dependent).
+Where the bytes of a topic differ but its counts match, its messages are decoded (mcap_ros2) and
+compared field by field: CDR's alignment padding is left unset by Fast CDR, so equal messages can
+serialize to different bytes ("same decoded" then; it counts as the same).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import hashlib
 import sys
 from pathlib import Path
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 
@@ -38,6 +42,15 @@ def topic_digests(bag: Path) -> dict[str, tuple[int, str]]:
     return {t: (counts[t], hashes[t].hexdigest()) for t in hashes}
 
 
+def decoded(bag: Path, topic: str) -> list[str]:
+    """The topic's messages decoded, in log order, each as its repr (every field; NaN equals NaN)."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    files = sorted(bag.glob('*.mcap')) if bag.is_dir() else [bag]
+    return [repr(m.ros_msg) for path in files
+            for m in read_ros2_messages(str(path), topics=[topic], log_time_order=True)]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('before', type=Path)
@@ -46,7 +59,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         a, b = topic_digests(args.before), topic_digests(args.after)
-    except (OSError, ValueError) as exc:  # mcap raises ValueError subclasses on a corrupt file
+    except (OSError, ValueError, McapError) as exc:  # a missing or corrupt file
         print(f'compare_bags: {exc}', file=sys.stderr)
         return 2
     same = True
@@ -56,9 +69,15 @@ def main(argv=None) -> int:
             continue
         ca, ha = a.get(topic, (0, '-'))
         cb, hb = b.get(topic, (0, '-'))
-        ok = ca == cb and ha == hb
-        same &= ok
-        print(f"{topic}: {ca} / {cb} messages, {'same' if ok else 'DIFFERS'} ({ha[:12]} / {hb[:12]})")
+        verdict = 'same' if ca == cb and ha == hb else 'DIFFERS'
+        if verdict == 'DIFFERS' and ca == cb:
+            try:
+                if decoded(args.before, topic) == decoded(args.after, topic):
+                    verdict = 'same decoded (bytes differ: padding)'
+            except Exception as exc:  # noqa: BLE001 (no schema, a type mcap_ros2 cannot decode): it differs
+                print(f'{topic}: cannot decode ({exc})', file=sys.stderr)
+        same &= verdict != 'DIFFERS'
+        print(f"{topic}: {ca} / {cb} messages, {verdict} ({ha[:12]} / {hb[:12]})")
     print('identical' if same else 'bags differ')
     return 0 if same else 1
 
