@@ -21,20 +21,19 @@ import dataclasses
 import threading
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from regolith_msgs.msg import Episode, Heightfield, ToolGeometry
 from regolith_ros.episodes import EpisodeAnnouncements
-from regolith_ros.parameters import declare, declare_config
+from regolith_ros.parameters import declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
 from regolith_ros.stamps import stamp_to_ns
 from regolith_sim.depth_frames import FrameLoop, FrameSchedule, RejectLog, joint_positions, spin_in_batches
 from regolith_sim.nodes.camera_messages import camera_info, depth_image, heightfield_from_msg
 from regolith_sim.nodes.conversions import cloud_to_points, tool_mesh_arrays
-from regolith_sim.nodes.parameters import DEPTH_CAMERA, CameraParameters, DepthCameraConfig
+from regolith_sim.nodes.parameters import DEPTH_CAMERA, DepthCameraConfig, declare_cameras
 from regolith_sim.render import CameraConfig, DepthRenderer, NoiseConfig, RendererConfig
 
 CLOUD_READER_QOS = IMAGE_QOS  # reliable, keep last 5: more than the simulator's 2, room while rendering
@@ -46,7 +45,9 @@ class DepthCameraNode(Node):
         c = self.config = declare_config(self, DepthCameraConfig, DEPTH_CAMERA)
         self.joint_names, self.world_frame, self.flange_frame = list(c.joint_names), c.world_frame, c.flange_frame
         noise = NoiseConfig(depth_coefficient=c.noise.depth_coefficient, dropout=c.noise.dropout, seed=c.noise.seed)
-        config = RendererConfig(cameras=self._camera_configs(c), particle_radius=c.particle_radius, arm=c.draw_arm,
+        cameras = tuple(CameraConfig(name=name, width=c.width, height=c.height, **dataclasses.asdict(params))
+                        for name, params in declare_cameras(self, c).items())
+        config = RendererConfig(cameras=cameras, particle_radius=c.particle_radius, arm=c.draw_arm,
                                 pedestal=c.pedestal, pedestal_height=c.pedestal_height,
                                 pedestal_half_width=c.pedestal_half_width, noise=noise, device=c.device or None)
         self.renderer = DepthRenderer(config, num_envs=1)
@@ -72,34 +73,6 @@ class DepthCameraNode(Node):
         self.episodes = EpisodeAnnouncements()  # which /episode messages are taken (garbage is not)
         self.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
         self.frames.start()
-
-    def _camera_configs(self, c: DepthCameraConfig) -> tuple[CameraConfig, ...]:
-        """Each camera of c.cameras: the config's (front, side) or, for another name, its own
-        `<name>.*` parameters, declared here (position and look_at required)."""
-        configs = []
-        for name in c.cameras:
-            params = getattr(c, name, None)
-            if not isinstance(params, CameraParameters):
-                params = self._declare_camera(name)
-            configs.append(CameraConfig(name=name, width=c.width, height=c.height, **dataclasses.asdict(params)))
-        return tuple(configs)
-
-    def _declare_camera(self, name: str) -> CameraParameters:
-        values = {}
-        for f in dataclasses.fields(CameraParameters):
-            if f.name in ("position", "look_at"):
-                # no default; any type: the rule checks it (and takes [1, 0, 0.5] for floats)
-                value = self.declare_parameter(f"{name}.{f.name}", None,
-                                               ParameterDescriptor(dynamic_typing=True, read_only=True)).value
-                if value is None:
-                    raise ValueError(f"camera {name!r} is not a default camera: set {name}.{f.name}")
-                values[f.name] = tuple(DEPTH_CAMERA.value(f"{name}.{f.name}", value))
-            else:
-                default = getattr(CameraParameters(), f.name)
-                value = declare(self, f"{name}.{f.name}", list(default) if isinstance(default, tuple) else default,
-                                DEPTH_CAMERA)
-                values[f.name] = tuple(value) if isinstance(default, tuple) else value
-        return CameraParameters(**values)
 
     # ------------------------------------------------------------------------------ input
     def _reject(self, what: str, err: Exception) -> None:

@@ -22,6 +22,7 @@ from regolith_ros.parameters import (
     NodeRules,
     Number,
     count,
+    declare,
     device,
     frame,
     identifiers,
@@ -219,3 +220,30 @@ DEPTH_CAMERA = NodeRules("depth_camera", {
     "*.fx": Number(0.0, note="0: from fov_deg"), "*.fy": Number(0.0, note="0: from fov_deg"),
     "*.cx": Number(0.0, note="0: the image centre"), "*.cy": Number(0.0, note="0: the image centre"),
 })
+
+
+def declare_cameras(node, config: DepthCameraConfig) -> dict[str, CameraParameters]:
+    """Each camera of config.cameras by name: the config's (front, side) or, for another name, its own
+    `<name>.*` parameters, declared on node here (position and look_at required, no default)."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    cameras = {}
+    for camera in config.cameras:
+        params = getattr(config, camera, None)
+        if not isinstance(params, CameraParameters):
+            values = {}
+            for f in dataclasses.fields(CameraParameters):
+                key = f"{camera}.{f.name}"
+                if f.name in ("position", "look_at"):  # any type: the rule checks it ([1, 0, 0.5] for floats)
+                    value = node.declare_parameter(key, None, ParameterDescriptor(dynamic_typing=True,
+                                                                                  read_only=True)).value
+                    if value is None:
+                        raise ValueError(f"camera {camera!r} is not a default camera: set {key}")
+                    values[f.name] = tuple(DEPTH_CAMERA.value(key, value))
+                else:
+                    default = getattr(CameraParameters(), f.name)
+                    value = declare(node, key, list(default) if isinstance(default, tuple) else default, DEPTH_CAMERA)
+                    values[f.name] = tuple(value) if isinstance(default, tuple) else value
+            params = CameraParameters(**values)
+        cameras[camera] = params
+    return cameras

@@ -31,7 +31,8 @@ and each episode starts one control period after the previous one's end, on a co
 This node only translates, over ROS-free cores with unit tests: the commands' book (lockstep's
 waits, the watchdog, validation) is regolith_sim.effort_commands, the episodes and what is due after
 each physics step regolith_sim.session, the stepping thread regolith_sim.stepping, the messages
-nodes/simulator_messages.py; here are the topics, the service and the start-up wait for the graph.
+nodes/simulator_messages.py, the start-up wait for the graph nodes/startup.py; here are the topics
+and the service.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ from regolith_sim.effort_commands import EffortCommands
 from regolith_sim.nodes import simulator_messages as messages
 from regolith_sim.nodes.conversions import heightfield_msg, points_to_cloud, tool_geometry_msg
 from regolith_sim.nodes.parameters import SIMULATOR, SimulatorConfig
+from regolith_sim.nodes.startup import GraphWait
 from regolith_sim.stepping import run_steps
 from regolith_sim.task import ExcavationTask
 
@@ -209,45 +211,15 @@ class SimulatorNode(Node):
             self.publish_status(ns_to_stamp(round(transition.time * 1e9)))
         return tau
 
-    def _wait_for_controller(self, stop: threading.Event) -> None:
-        deadline = time.monotonic() + self.config.wait_for_controller
-        while time.monotonic() < deadline and not stop.is_set() and rclpy.ok():
-            # matched (DDS-level) readers and writers, not just discovered ones: a message published
-            # before its reader is matched is lost to it, and lockstep would wait for its answer
-            ready = (self.state_pub.get_subscription_count() >= self.config.wait_for_subscribers
-                     and self.effort_sub.get_publisher_count() > 0
-                     and (not self.config.wait_for_policy or self.count_publishers(self.command_topic) > 0))
-            if ready and self.config.wait_for_recorder:
-                ready = all(pub.get_subscription_count() > 0 for pub in
-                            (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub, self.metrics_pub,
-                             self.cloud_pub, self.status_pub))
-                # The recorder subscribes to a topic only once it has discovered its writer, which can
-                # lag the simulator's own discovery of that writer by seconds (a CI bag lost its first
-                # 0.75 s of effort commands); without /clock it drops everything (no sim time yet).
-                ready = ready and all(self._recorder_listens(topic) for topic in self._recorded_topics())
-            if ready:
-                return
-            time.sleep(0.05)
-        self.get_logger().warn(f"{self.count_subscribers('joint_states')} of {self.config.wait_for_subscribers} "
-                               "joint_states "
-                               f"subscribers, {self.effort_sub.get_publisher_count()} controller(s) and "
-                               f"{self.count_publishers(self.command_topic)} policies matched "
-                               + (f"(recorder '{self.config.recorder_node}' missing on: "
-                                  f"{[t for t in self._recorded_topics() if not self._recorder_listens(t)]}) "
-                                  if self.config.wait_for_recorder else "")
-                               + f"within {self.config.wait_for_controller} s; starting anyway")
-
-    def _recorded_topics(self) -> list[str]:
-        topics = [self.clock_pub.topic_name, self.effort_sub.topic_name]
-        return topics + [self.command_topic] if self.config.wait_for_policy else topics
-
-    def _recorder_listens(self, topic: str) -> bool:
-        return any(info.node_name == self.config.recorder_node for info in self.get_subscriptions_info_by_topic(topic))
-
     def run(self, stop: threading.Event) -> None:
         self._stop = stop
         if self.mode == "lockstep":
-            self._wait_for_controller(stop)
+            graph = GraphWait(self, self.config, self.state_pub, self.effort_sub, self.command_topic,
+                              (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub,
+                               self.metrics_pub, self.cloud_pub, self.status_pub))
+            missing = graph.wait(stop, rclpy.ok)
+            if missing:
+                self.get_logger().warn(missing)
         self._started_up.set()
         period = self.task.sim.dt / self.config.real_time_factor if self.mode == "free_running" else None
         run_steps(self, self.session, self.commands, self._sim_lock, lambda: stop.is_set() or not rclpy.ok(),
