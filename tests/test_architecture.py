@@ -38,7 +38,7 @@ def test_the_contract_and_the_controller_core_stand_on_nothing_else():
 
 
 def test_cores_do_not_import_nodes_at_import_time():
-    known_exceptions = {('regolith_bringup', 'regolith_bringup.nodes')}   # recording's option table (architecture.md)
+    known_exceptions = set()  # none (until 2026-12-25 the recorder core took its option checks from nodes/)
     for part, targets in part_arrows().items():
         if part.endswith('.nodes'):
             continue

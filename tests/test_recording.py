@@ -12,13 +12,14 @@ import pytest
 
 from regolith_bringup.bag import BagError, BagReader, BagWriter
 from regolith_bringup.bag import qos as bag_qos
-from regolith_bringup.nodes.parameters import RecorderConfig, add_record_arguments, check_options, with_parameters
+from regolith_bringup.nodes.parameters import RecorderConfig, add_record_arguments, with_parameters
 from regolith_bringup.recording import (
     DRAIN_MAX_S,
     DRAIN_QUIET_S,
     RECORD_BATCH_S,
     Recording,
     TopicSelection,
+    check_options,
     drain,
     is_hidden,
     message_class,

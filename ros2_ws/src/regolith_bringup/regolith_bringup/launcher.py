@@ -167,7 +167,7 @@ def is_recorder(node: dict) -> bool:
 def name_bags(config: dict) -> list[Path]:
     """Each enabled recorder with output "" gets the timestamped folder it would have chosen itself,
     as an absolute path, so that the launcher knows where its bag is; returns those paths."""
-    from regolith_bringup.nodes.parameters import default_bag_name
+    from regolith_bringup.recording import default_bag_name
 
     named = []
     for node in config["nodes"].values():

@@ -11,14 +11,43 @@ spin_once (batched waits while recording; at the end, what is still queued).
 
 from __future__ import annotations
 
+import argparse
 import importlib
+import os
 import re
 import time
 from dataclasses import dataclass
 from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 from regolith_bringup.bag import BagError, BagWriter
-from regolith_bringup.nodes.parameters import check_options, default_bag_name, parse_custom_data
+
+
+# `ros2 bag record`'s options as a whole (the option table: nodes/parameters.py, which imports these)
+def default_bag_name() -> str:
+    """What `ros2 bag record` names a bag without -o: rosbag2_<date-time> in the working directory."""
+    return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+
+
+def check_options(args: argparse.Namespace) -> Optional[str]:
+    """What is wrong with the options as a whole (ros2bag's words), or None."""
+    if args.topics and (args.all or args.all_topics):
+        return 'Invalid choice: Can not specify topics and -a at the same time.'
+    if args.polling_interval <= 0:
+        return '--polling-interval must be positive'
+    if args.output and os.path.exists(args.output):
+        return f"[ERROR] [ros2bag]: Output folder '{args.output}' already exists."
+    return None
+
+
+def parse_custom_data(items: List[str]) -> Dict[str, str]:
+    """--custom-data's key=value strings as a mapping (the last of a key wins). Raises BagError."""
+    out = {}
+    for item in items:
+        if '=' not in item:
+            raise BagError(f"--custom-data expects key=value, got '{item}'")
+        key, value = item.split('=', 1)
+        out[key] = value
+    return out
 
 
 def is_hidden(name: str) -> bool:

@@ -3,20 +3,17 @@ the rules they are checked by (RECORDER: the node's and the graph launcher's che
 line (`ros2 bag record`'s options, add_record_arguments) they meet: an option given there wins over the
 parameter of the same name.
 
-Light on purpose (no rclpy): the launcher imports RECORDER and default_bag_name to check and name a
-whole graph before anything starts. The player declares no parameters (its options are the command
-line's only), so it has no config here.
+Light on purpose (no rclpy): the launcher imports RECORDER to check a whole graph before anything
+starts; the options as a whole (check_options) and the bag's default name are
+regolith_bringup.recording's. The player declares no parameters (its options are the command line's
+only), so it has no config here.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import time
-from typing import Dict, List, Optional
 
-from regolith_bringup.bag import BagError
 from regolith_bringup.bag.writer import STORAGE_PRESETS
 from regolith_ros.parameters import (
     Check,
@@ -34,11 +31,6 @@ from regolith_ros.parameters import (
 
 DEFAULT_POLLING_MS = 100  # rosbag2's default --polling-interval
 DEFAULT_NODE_NAME = 'rosbag2_recorder'
-
-
-def default_bag_name() -> str:
-    """What `ros2 bag record` names a bag without -o: rosbag2_<date-time> in the working directory."""
-    return time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,28 +89,6 @@ def with_parameters(args: argparse.Namespace, defaults: argparse.Namespace,
         elif name == 'output' and value == '':
             continue
         setattr(out, name, value)
-    return out
-
-
-def check_options(args: argparse.Namespace) -> Optional[str]:
-    """What is wrong with the options as a whole (ros2bag's words), or None."""
-    if args.topics and (args.all or args.all_topics):
-        return 'Invalid choice: Can not specify topics and -a at the same time.'
-    if args.polling_interval <= 0:
-        return '--polling-interval must be positive'
-    if args.output and os.path.exists(args.output):
-        return f"[ERROR] [ros2bag]: Output folder '{args.output}' already exists."
-    return None
-
-
-def parse_custom_data(items: List[str]) -> Dict[str, str]:
-    """--custom-data's key=value strings as a mapping (the last of a key wins). Raises BagError."""
-    out = {}
-    for item in items:
-        if '=' not in item:
-            raise BagError(f"--custom-data expects key=value, got '{item}'")
-        key, value = item.split('=', 1)
-        out[key] = value
     return out
 
 
