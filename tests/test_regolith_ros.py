@@ -22,7 +22,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 
 from regolith_ros import parameters as P
-from regolith_ros.episodes import EpisodeAnnouncements, checked_stamp_ns
+from regolith_ros.episodes import EpisodeAnnouncements, checked_stamp_ns, sim_now_ns
 from regolith_ros.qos import TOPIC_QOS, describe
 from regolith_ros.stamps import ns_to_stamp, stamp_to_ns
 
@@ -109,9 +109,21 @@ def test_garbage_episode_announcements_are_rejected_and_restarts_taken():
     assert episodes.take(_episode(1, 0)) == 0
     episodes.state(0)
     assert episodes.take(_episode(2, 0, 5 * period)) == 5 * period
+    # a stall: the node took no state for 10 s of sim time, its clock (the newest /clock) went on
+    stalled = EpisodeAnnouncements()
+    stalled.state(2_000_000_000)
+    with pytest.raises(ValueError, match="8.020 s after the newest joint state or clock"):
+        stalled.take(_episode(4, 10, 20_000_000))  # without the clock: rejected
+    assert stalled.take(_episode(4, 10, 20_000_000), now_ns=10_000_000_000) == 10_020_000_000
+    with pytest.raises(ValueError, match="990.000 s after"):
+        stalled.take(_episode(5, 2000), now_ns=1_010_000_000_000)  # the clock loosens, still bounded
     with pytest.raises(ValueError, match="must be > 0"):
         EpisodeAnnouncements(0)
     assert checked_stamp_ns(types.SimpleNamespace(sec=3, nanosec=7)) == 3_000_000_007
+    clock = types.SimpleNamespace(ros_time_is_active=False, now=lambda: types.SimpleNamespace(nanoseconds=5))
+    assert sim_now_ns(clock) is None  # the wall clock: no sim time to compare with
+    clock.ros_time_is_active = True
+    assert sim_now_ns(clock) == 5
 
 
 def test_declare_config_declares_every_field_read_only_and_builds_the_config(node_factory):

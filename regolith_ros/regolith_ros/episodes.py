@@ -2,18 +2,23 @@
 
 An announcement starts a fresh controller, resets the agent and drops the camera's clouds, so a bad
 one costs the robot: a start far in the future would make the lockstep controller drop every command
-as stale until then (the arm held), a repeat would reset a controller mid-episode. The simulator
-publishes an episode's announcement just before its first state, one control period after the
-previous episode's last, so a genuine start is never much later than the newest state. Rejected:
+as stale until then (the arm held). The simulator publishes an episode's announcement just before
+its first state, one control period after the previous episode's last, so a genuine start is never
+much later than the node's newest sim time. Rejected:
 
 - a malformed stamp (builtin_interfaces/Time: sec >= 0 under sim time, nanosec < 1e9);
-- a start more than `max_lead_ns` after the newest joint state this node has seen since the last
-  announcement it took (the largest stamp: a garbage state can only loosen the check, never make a
-  genuine announcement fail it).
+- a start more than `max_lead_ns` after the node's newest time: the largest joint-state stamp it has
+  taken since the last announcement it took, or its clock's now when larger (`now_ns`: under
+  use_sim_time the newest /clock; after a stall rclpy's executor takes the /clock subscription, which
+  keeps only the newest message and is older than the node's own, before the /episode, while the
+  states queued behind it come after: without the clock a stall longer than the lead would reject a
+  genuine episode; a node on the wall clock, hardware's, passes none: `sim_now_ns`). A garbage
+  state can only loosen the check, never make a genuine one fail it.
 
 Time going back is not garbage: a restarted simulator starts again at 0, and announces the same
-episode id and start as the run before it (so a repeat is taken too). A node that has seen no state
-yet (it joined late, the latched announcement comes first) takes any well-formed start.
+episode id and start as the run before it, so a repeat is taken too (the price: a latched
+announcement delivered again, after its reader re-matched, resets the node again). A node that has
+seen no state yet (it joined late, the latched announcement comes first) takes any well-formed start.
 Pure logic over duck-typed messages (header.stamp, episode_id): tests need no ROS.
 """
 
@@ -22,6 +27,11 @@ from __future__ import annotations
 from regolith_ros.stamps import NS_PER_S
 
 MAX_LEAD_NS = NS_PER_S  # 1 s: 50 control periods, where the simulator's lead is one
+
+
+def sim_now_ns(clock) -> int | None:
+    """A node's clock's now (ns) while it runs on sim time (use_sim_time: /clock), else None."""
+    return clock.now().nanoseconds if getattr(clock, "ros_time_is_active", False) else None
 
 
 def checked_stamp_ns(stamp) -> int:
@@ -46,15 +56,18 @@ class EpisodeAnnouncements:
         newest = self.newest_state_ns
         self.newest_state_ns = int(t_ns) if newest is None else max(newest, int(t_ns))
 
-    def take(self, msg) -> int:
+    def take(self, msg, now_ns: int | None = None) -> int:
         """The start (ns) of the episode msg announces, or ValueError (counted in `rejected`) if it
-        is garbage: the caller logs it and changes nothing."""
+        is garbage: the caller logs it and changes nothing. now_ns: the node's clock (see above)."""
         try:
             start = checked_stamp_ns(msg.header.stamp)
             newest = self.newest_state_ns
+            if now_ns is not None and newest is not None:
+                newest = max(newest, int(now_ns))
             if newest is not None and start - newest > self.max_lead_ns:
                 raise ValueError(f"starts at t={start * 1e-9:.3f} s, {(start - newest) * 1e-9:.3f} s after the newest "
-                                 f"joint state (at most {self.max_lead_ns * 1e-9:.3f} s): not this run's next episode")
+                                 f"joint state or clock (at most {self.max_lead_ns * 1e-9:.3f} s): "
+                                 "not this run's next episode")
         except ValueError as err:
             self.rejected += 1
             raise ValueError(f"episode {msg.episode_id} rejected (#{self.rejected}): {err}") from None

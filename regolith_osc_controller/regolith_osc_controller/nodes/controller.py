@@ -26,7 +26,7 @@ from regolith_osc_controller.nodes.messages import command_target, effort_messag
 from regolith_osc_controller.nodes.parameters import CONTROLLER, ControllerNodeConfig
 from regolith_osc_controller.osc import Status
 from regolith_osc_controller.session import CommandIn, ControllerSession, StateIn
-from regolith_ros.episodes import EpisodeAnnouncements
+from regolith_ros.episodes import EpisodeAnnouncements, sim_now_ns
 from regolith_ros.logs import NodeLog
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
@@ -80,7 +80,7 @@ class ControllerNode(Node):
 
     def _on_episode(self, msg: Episode) -> None:
         try:
-            start = self.episodes.take(msg)
+            start = self.episodes.take(msg, sim_now_ns(self.get_clock()))
         except ValueError as err:  # garbage: the episode going on goes on
             self.get_logger().error(str(err))
             return

@@ -34,7 +34,7 @@ from regolith_policy.interface import CheckpointError
 from regolith_policy.matching import StampMatcher
 from regolith_policy.nodes.messages import JointIndex, depth_image, osc_command, reading, tool_description
 from regolith_policy.nodes.parameters import POLICY, PolicyNodeConfig
-from regolith_ros.episodes import EpisodeAnnouncements
+from regolith_ros.episodes import EpisodeAnnouncements, sim_now_ns
 from regolith_ros.logs import NodeLog
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
@@ -91,7 +91,7 @@ class PolicyNode(Node):
     # ------------------------------------------------------------------------------ inputs
     def _on_episode(self, msg: Episode) -> None:
         try:
-            start = self.episodes.take(msg)
+            start = self.episodes.take(msg, sim_now_ns(self.get_clock()))
         except ValueError as err:  # garbage: the episode going on goes on
             self.get_logger().error(str(err))
             return

@@ -100,7 +100,7 @@ class RosExcavationEnv:
         from regolith_msgs.msg import Episode, ExcavationMetrics, RewardTerms
         from regolith_msgs.srv import ResetEpisode
         from regolith_policy.nodes.policy import PolicyNode
-        from regolith_ros.episodes import EpisodeAnnouncements
+        from regolith_ros.episodes import EpisodeAnnouncements, sim_now_ns
         from regolith_ros.qos import LATCHED_QOS, STATE_QOS
         from regolith_ros.stamps import stamp_to_ns
 
@@ -124,6 +124,7 @@ class RosExcavationEnv:
         self._terms: dict[int, dict] = {}
         self._done: dict[int, dict] = {}
         self._episodes: dict[int, dict] = {}  # start stamp -> id and seed, from the latched /episode
+        self._sim_now_ns = sim_now_ns
         self._announcements = EpisodeAnnouncements()  # garbage /episode is rejected (fed the reward stamps)
         self.node.create_subscription(RewardTerms, "reward_terms", self._on_reward, STATE_QOS, callback_group=group)
         self.node.create_subscription(ExcavationMetrics, "regolith/metrics", self._on_metrics, STATE_QOS,
@@ -173,7 +174,7 @@ class RosExcavationEnv:
     def _on_episode(self, msg) -> None:
         with self._lock:
             try:
-                start = self._announcements.take(msg)
+                start = self._announcements.take(msg, self._sim_now_ns(self.node.get_clock()))
             except ValueError as err:  # garbage: it would end the wait for a genuine one early
                 self.node.get_logger().error(str(err))
                 return

@@ -25,7 +25,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from regolith_msgs.msg import Episode, Heightfield, ToolGeometry
-from regolith_ros.episodes import EpisodeAnnouncements
+from regolith_ros.episodes import EpisodeAnnouncements, sim_now_ns
 from regolith_ros.parameters import declare_config
 from regolith_ros.qos import IMAGE_QOS, LATCHED_QOS, STATE_QOS
 from regolith_ros.run import run_node
@@ -111,7 +111,7 @@ class DepthCameraNode(Node):
     def _on_episode(self, msg: Episode) -> None:
         """The simulator's latched /episode, before its first state (FrameSchedule.episode)."""
         try:
-            start = self.episodes.take(msg)
+            start = self.episodes.take(msg, sim_now_ns(self.get_clock()))
         except ValueError as err:  # garbage: the episode going on goes on
             self.get_logger().error(str(err))
             return
