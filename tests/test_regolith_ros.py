@@ -182,6 +182,8 @@ def test_a_polled_subscription_is_taken_by_its_owners_thread_never_by_the_execut
         while len(got) < 4 and time.monotonic() < deadline:
             sub.take(timeout=0.5)
         assert got[-1][0] == 7  # still works after a wake
+        sub.destroy()
+        assert sub.take(timeout=0.2) == 0  # destroyed: nothing more, no error
     finally:
         executor.shutdown(timeout_sec=2.0)
         spinner.join(timeout=2.0)

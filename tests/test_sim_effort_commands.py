@@ -161,8 +161,17 @@ def test_lockstep_takes_its_own_input_until_the_answer_comes_holding_no_lock_mea
     take = inbox.__call__
 
     def checked(timeout):  # another thread (a reset, the executor) may take the book's lock meanwhile
-        locked.append(book._lock.acquire(blocking=False))
-        book._lock.release()
+        # (from another thread: the book's lock is reentrant, this thread would always get it)
+        got = []
+
+        def other():
+            got.append(book._lock.acquire(blocking=False))
+            if got[-1]:
+                book._lock.release()
+        thread = threading.Thread(target=other)
+        thread.start()
+        thread.join()
+        locked.append(got[-1])
         return take(timeout)
 
     tau, transition = book.command_for(8 * MS, book.generation, lambda: HOLD, lambda: False, checked)

@@ -38,7 +38,8 @@ def _graph(**config):
     clock, wrench = _Endpoint("/clock"), _Endpoint("/tool/wrench")
     state, effort = _Endpoint("/joint_states"), _Endpoint("/joint_effort_command")
     config = SimulatorConfig(**{"wait_for_controller": 0.3, **config})
-    return node, state, effort, (clock, wrench), GraphWait(node, config, state, effort, "/osc_command", (clock, wrench))
+    graph = GraphWait(node, config, state, effort, "/osc_command", clock, (wrench,))
+    return node, state, effort, (clock, wrench), graph
 
 
 def test_ready_needs_the_subscribers_and_a_controller_then_the_policy_and_the_recorder_when_asked():

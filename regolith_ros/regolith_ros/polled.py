@@ -13,7 +13,9 @@ waiting) and takes them itself: one take, one callback, no dispatch.
     sub.wake()             # from any thread: a pending take returns at once (a reset, a stop)
 
 Only one thread may take. rclpy has no public take API: this uses the handles its own executor and
-rclpy.wait_for_message use (tests/test_regolith_ros.py holds it to them).
+rclpy.wait_for_message use (tests/test_regolith_ros.py holds it to them). What no executor runs
+includes the subscription's QoS event handlers: an incompatible publisher is not logged (it shows as
+no publisher matched: the simulator's start-up wait names the controller missing).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class PolledSubscription:
         # the wake-up guard: also in a PolledGroup, so that the node's executor never waits on it
         self._guard = node.create_guard_condition(lambda: None, callback_group=PolledGroup())
         self._wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, node.context.handle)
+        self._node, self._destroyed = node, False
 
     @property
     def topic_name(self) -> str:
@@ -57,17 +60,30 @@ class PolledSubscription:
 
     def take(self, timeout: float = 0.0) -> int:
         """Hand every message waiting to on_message; with none, wait up to `timeout` s (or until
-        wake()) for some first. Returns how many were handed over."""
-        taken = self._drain()
-        if taken or timeout <= 0:
-            return taken
-        ws = self._wait_set
-        ws.clear_entities()
-        with self.subscription.handle, self._guard.handle:
-            ws.add_subscription(self.subscription.handle)
-            ws.add_guard_condition(self._guard.handle)
-            ws.wait(int(timeout * 1e9))  # releases the GIL
-        return self._drain()
+        wake()) for some first. Returns how many were handed over; 0 once the context is shut down
+        or the subscription destroyed (from outside, e.g. a signal: nothing more will come)."""
+        try:
+            taken = self._drain()
+            if taken or timeout <= 0:
+                return taken
+            ws = self._wait_set
+            ws.clear_entities()
+            with self.subscription.handle, self._guard.handle:
+                ws.add_subscription(self.subscription.handle)
+                ws.add_guard_condition(self._guard.handle)
+                ws.wait(int(timeout * 1e9))  # releases the GIL
+            return self._drain()
+        except Exception:  # noqa: BLE001 (rclpy's errors on a dead context or handle: no common base)
+            if self._node.context.ok() and not self._destroyed:
+                raise
+            return 0
+
+    def destroy(self) -> None:
+        """Release the wait set, the guard and the subscription (after the taking thread stopped)."""
+        self._destroyed = True
+        self._wait_set.destroy_when_not_in_use()
+        self._node.destroy_guard_condition(self._guard)
+        self._node.destroy_subscription(self.subscription)
 
     def wake(self) -> None:
         """End a pending take() now (any thread)."""

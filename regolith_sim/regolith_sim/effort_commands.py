@@ -58,7 +58,8 @@ class EffortCommands:
         with self._lock:
             if self.mode == "lockstep":
                 self._answers[int(stamp_ns)] = tau
-            else:
+            else:  # (its arrival is when the stepping thread takes it, at most one physics step late;
+                # after a stalled step a dead controller's last command counts as that fresh)
                 self.watchdog.receive(tau, stamp_ns * 1e-9, self.wall())
             self._lock.notify_all()
         return None

@@ -156,7 +156,7 @@ class SimulatorNode(Node):
     def send(self, publisher, msg) -> None:
         """Publish on this thread. Publishing from a second thread beside the stepping one (an outbox
         tried until 2026-12-25) cost more in GIL hand-overs during the particles' half than it hid:
-        13.7 against 11.5 ms of that half a step (docs/benchmarks.md, "Graph")."""
+        13.9 against 11.5 ms of wall time of that half a step (docs/benchmarks.md, "Graph")."""
         try:
             publisher.publish(msg)
         except Exception:  # noqa: BLE001 (a context shut down from outside: nothing can go out)
@@ -215,8 +215,8 @@ class SimulatorNode(Node):
         self._stop = stop
         if self.mode == "lockstep":
             graph = GraphWait(self, self.config, self.state_pub, self.effort_sub, self.command_topic,
-                              (self.clock_pub, self.wrench_pub, self.external_pub, self.reward_pub,
-                               self.metrics_pub, self.cloud_pub, self.status_pub))
+                              self.clock_pub, (self.wrench_pub, self.external_pub, self.reward_pub,
+                                               self.metrics_pub, self.cloud_pub, self.status_pub))
             missing = graph.wait(stop, rclpy.ok)
             if missing:
                 self.get_logger().warn(missing)
@@ -231,13 +231,14 @@ class SimulatorNode(Node):
         # still in rclpy at exit aborts the process: "terminate called without an active exception")
         if self._spinner is not None:
             self._spinner.join(timeout=2.0)
+        self.effort_sub.destroy()  # (run() has returned: the stepping thread takes no more)
         super().destroy_node()
 
 
 def _run(node: SimulatorNode, executor, stop: threading.Event) -> int:
-    # The executor (effort commands, the reset service) on its own thread, the physics loop on this
-    # one; a single-threaded executor: rclpy's multi-threaded one costs several ms per message,
-    # which lockstep pays twice per physics step.
+    # The executor (the reset service, the parameter services) on its own thread, the physics loop
+    # and its effort commands (regolith_ros.polled) on this one; a single-threaded executor: rclpy's
+    # multi-threaded one costs several ms per message.
     node._spinner = threading.Thread(target=executor.spin, daemon=True)
     node._spinner.start()
     node.get_logger().info(f"simulating at {1 / node.task.sim.dt:.0f} Hz ({node.mode}), "

@@ -20,15 +20,15 @@ import time
 
 class GraphWait:
     """node: the simulator; effort_sub: its effort commands (any object with topic_name and
-    get_publisher_count); recorded: its publishers the recorder must read."""
+    get_publisher_count); clock_pub and recorded: its publishers the recorder must read."""
 
-    def __init__(self, node, config, state_pub, effort_sub, command_topic: str, recorded):
+    def __init__(self, node, config, state_pub, effort_sub, command_topic: str, clock_pub, recorded):
         self.node, self.config, self.state_pub, self.effort_sub = node, config, state_pub, effort_sub
-        self.command_topic, self.recorded = command_topic, tuple(recorded)
+        self.command_topic, self.recorded = command_topic, (clock_pub, *recorded)
 
     def topics(self) -> list[str]:
         """The topics the recorder must have subscribed to (wait_for_recorder)."""
-        topics = [self.recorded[0].topic_name, self.effort_sub.topic_name]  # /clock first
+        topics = [self.recorded[0].topic_name, self.effort_sub.topic_name]  # /clock, the effort commands
         return topics + [self.command_topic] if self.config.wait_for_policy else topics
 
     def recorder_listens(self, topic: str) -> bool:
@@ -46,7 +46,9 @@ class GraphWait:
         return ready
 
     def wait(self, stop: threading.Event, ok) -> str | None:
-        """Until ready (None), stop or ok() false (None), or the timeout: then what was missing."""
+        """Until ready (None), stop or ok() false (None: nothing to warn of, unlike before 2026-12-25),
+        or the timeout: then what was missing (matched readers of joint_states, as ready() counts
+        them; discovered ones before 2026-12-25)."""
         deadline = time.monotonic() + self.config.wait_for_controller
         while time.monotonic() < deadline and not stop.is_set() and ok():
             if self.ready():
