@@ -42,12 +42,24 @@ def topic_digests(bag: Path) -> dict[str, tuple[int, str]]:
     return {t: (counts[t], hashes[t].hexdigest()) for t in hashes}
 
 
-def decoded(bag: Path, topic: str) -> list[str]:
-    """The topic's messages decoded, in log order, each as its repr (every field; NaN equals NaN)."""
+def fields(value):
+    """A decoded message as nested tuples of (field, value), exactly comparable (NaN equal to NaN)."""
+    slots = getattr(type(value), '__slots__', None)
+    if slots:
+        return tuple((name, fields(getattr(value, name))) for name in slots)
+    if isinstance(value, (list, tuple)):
+        return tuple(fields(v) for v in value)
+    if isinstance(value, float) and value != value:
+        return 'NaN'
+    return value
+
+
+def decoded(bag: Path, topic: str) -> list:
+    """The topic's messages decoded, in log order, each as its fields (every one, recursively)."""
     from mcap_ros2.reader import read_ros2_messages
 
     files = sorted(bag.glob('*.mcap')) if bag.is_dir() else [bag]
-    return [repr(m.ros_msg) for path in files
+    return [fields(m.ros_msg) for path in files
             for m in read_ros2_messages(str(path), topics=[topic], log_time_order=True)]
 
 

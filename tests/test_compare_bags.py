@@ -54,6 +54,11 @@ def test_compare_bags_tells_equal_changed_and_padding_only_bags_apart(tmp_path):
     rc, out = _compare(a, _bag(tmp_path / 'padded', padded))
     assert rc == 0 and 'same decoded (bytes differ: padding)' in out and 'identical' in out, out
 
+    nan, nan_padded = _payloads([float('nan')]), _payloads([float('nan')])
+    nan_padded[0][19] = nan[0][19] ^ 0xFF
+    rc, out = _compare(_bag(tmp_path / 'nan', nan), _bag(tmp_path / 'nan_padded', nan_padded))
+    assert rc == 0, out  # NaN equals NaN when decoded (a held joint's reading may be NaN)
+
     rc, out = _compare(a, _bag(tmp_path / 'shorter', base[:2]))
     assert rc == 1 and '3 / 2 messages, DIFFERS' in out, out
 
