@@ -226,7 +226,8 @@ def kill_node_of_graph(cmd: list[str], env: dict, marker: str, timeout: float, n
     out = "".join(lines) + out
     assert f"[graph] shutting down: {node} finished (exit code -9)" in out, out[-4000:]
     codes = dict(re.findall(r"(\w+) rc=(-?\d+)", out.split("[graph] stopped: ")[1].splitlines()[0]))
-    assert codes.pop(node) == "-9" and set(codes.values()) == {"0"}, codes
+    assert codes.pop(node) == "-9" and set(codes.values()) == {"0"}, (codes, out[-6000:])  # (the output: a CI
+    # run once had the policy die by SIGSEGV at this point, 2026-12-25, and kept nothing else to read)
     return out
 
 
