@@ -10,6 +10,7 @@ of spin) and before a node's last messages went out.
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import sys
 import threading
@@ -38,6 +39,9 @@ def run_node(make_node: Callable, args=None, *, name: str, errors: tuple = (Valu
     from rclpy.signals import SignalHandlerOptions
 
     stream = stream or sys.stderr
+    # a crash in native code (rclpy, DDS, torch) prints every thread's Python stack to stderr, which
+    # the launcher forwards: the one trace a segfault leaves (a policy died by SIGSEGV once in CI)
+    faulthandler.enable()
     try:
         init(args, **({"signal_handler_options": SignalHandlerOptions.NO} if own_signals else {}))
     except ValueError as err:  # a missing --params-file, bad ROS arguments
