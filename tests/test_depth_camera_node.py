@@ -19,9 +19,8 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from conftest import RclpyPeer
 from geometry_msgs.msg import Point
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2, PointField
 from shape_msgs.msg import MeshTriangle
@@ -60,15 +59,11 @@ def start_node(processes, ros_env, *params: str):
     return proc
 
 
-class Feeder:
+class Feeder(RclpyPeer):
     """The test's node: plays simulator (joint states, clouds, geometry) and policy (images)."""
 
     def __init__(self):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("depth_camera_test", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("depth_camera_test")
         n = self.node
         self.states = n.create_publisher(JointState, "joint_states", STATE_QOS)
         self.clouds = n.create_publisher(PointCloud2, "regolith/points", 5)
@@ -79,14 +74,6 @@ class Feeder:
         for c in CAMERAS:
             n.create_subscription(Image, f"camera_{c}/depth/image_raw", self.images[c].append, 50)
             n.create_subscription(CameraInfo, f"camera_{c}/depth/camera_info", self.infos[c].append, 50)
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.01)
-        return predicate()
 
     def wait_for_node(self, timeout: float = 10.0) -> None:
         """Until the node's subscriptions are matched: volatile messages sent before are lost."""
@@ -107,11 +94,6 @@ class Feeder:
         msg.name = [names[i] for i in order] + (["panda_finger_joint1"] if extra else [])
         msg.position = [float(q[i]) for i in order] + ([0.04] if extra else [])
         self.states.publish(msg)
-
-    def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def as_array(msg: Image) -> np.ndarray:

@@ -17,10 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
+from conftest import RclpyPeer
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from test_controller_node import (
@@ -231,16 +229,12 @@ def kill_node_of_graph(cmd: list[str], env: dict, marker: str, timeout: float, n
     return out
 
 
-class SimClock:
+class SimClock(RclpyPeer):
     """The test's node on the graph's /episode and /clock (and nothing else: no writer that the
     simulator's wait for the policy could take for the policy's): how far the episode has gone."""
 
     def __init__(self, name: str):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__(name)
         self.start_ns: int | None = None
         self.now_ns: int | None = None
         self.node.create_subscription(Episode, "episode", self._on_episode, LATCHED_QOS)
@@ -255,18 +249,10 @@ class SimClock:
 
     def wait_for_episode_time(self, seconds: float, timeout: float) -> None:
         """Until the clock is `seconds` past the episode's start (timeout: wall seconds)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if None not in (self.start_ns, self.now_ns) and self.now_ns - self.start_ns >= seconds * 1e9:
-                return
-            self.executor.spin_once(timeout_sec=0.05)
-        raise AssertionError(f"episode time {seconds} s not reached in {timeout} s: start {self.start_ns}, "
-                             f"clock {self.now_ns} (ns)")
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        if not self.spin_until(lambda: None not in (self.start_ns, self.now_ns)
+                               and self.now_ns - self.start_ns >= seconds * 1e9, timeout):
+            raise AssertionError(f"episode time {seconds} s not reached in {timeout} s: start {self.start_ns}, "
+                                 f"clock {self.now_ns} (ns)")
 
 
 HELD_EPISODE_TIME = 1.5  # s of sim time the NaN policy is held before the simulator is killed
