@@ -25,11 +25,17 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 
-def topic_digests(bag: Path) -> dict[str, tuple[int, str]]:
-    """{topic: (message count, sha256 over its payloads)} of every .mcap file of a bag folder."""
+def mcap_files(bag: Path) -> list[Path]:
+    """A bag folder's .mcap files in name order (or the one file given)."""
     files = sorted(bag.glob('*.mcap')) if bag.is_dir() else [bag]
     if not files:
         raise FileNotFoundError(f'no .mcap file in {bag}')
+    return files
+
+
+def topic_digests(bag: Path) -> dict[str, tuple[int, str]]:
+    """{topic: (message count, sha256 over its payloads)} of every .mcap file of a bag folder."""
+    files = mcap_files(bag)
     hashes: dict[str, hashlib._Hash] = {}
     counts: dict[str, int] = {}
     for path in files:
@@ -58,8 +64,7 @@ def decoded(bag: Path, topic: str) -> list:
     """The topic's messages decoded, in log order, each as its fields (every one, recursively)."""
     from mcap_ros2.reader import read_ros2_messages
 
-    files = sorted(bag.glob('*.mcap')) if bag.is_dir() else [bag]
-    return [fields(m.ros_msg) for path in files
+    return [fields(m.ros_msg) for path in mcap_files(bag)
             for m in read_ros2_messages(str(path), topics=[topic], log_time_order=True)]
 
 
