@@ -400,15 +400,60 @@ def test_laprop_step_hand_example():
 
 def test_world_model_and_actor_critic_learning_rates():
     agent = Agent(SPACE, 2, tiny_config(**{'opt.wm_lr': 1e-4, 'opt.ac_lr': 3e-5}), device='cpu')
-    wm, ac = agent.opt.param_groups
-    assert (wm['lr'], ac['lr']) == (1e-4, 3e-5)
+    wm, actor, critic = agent.opt.param_groups
+    assert (wm['lr'], actor['lr'], critic['lr']) == (1e-4, 3e-5, 3e-5)
+    assert {id(p) for p in actor['params']} == {id(p) for p in agent.net.actor.parameters()}
+    assert {id(p) for p in critic['params']} == {id(p) for p in agent.critic.parameters()}
     expected = {id(p) for p in [*agent.net.actor.parameters(), *agent.critic.parameters()]}
-    assert {id(p) for p in ac['params']} == expected
     everything = {id(p) for p in agent.modules.parameters()}
     assert {id(p) for p in wm['params']} == everything - expected
     assert any(p is agent.net.enc.mlp[0][0].weight for p in wm['params'])
     default = Agent(SPACE, 2, tiny_config(), device='cpu')
-    assert [g['lr'] for g in default.opt.param_groups] == [default.config.opt.lr] * 2
+    assert [g['lr'] for g in default.opt.param_groups] == [default.config.opt.lr] * 3
+
+
+def test_laprop_groups_do_not_change_its_update():
+    # Every LaProp step is per tensor: three groups of one rate move the parameters exactly as one.
+    torch.manual_seed(0)
+    init = [torch.randn(3, 2), torch.randn(4), torch.randn(2, 2)]
+    one = [torch.nn.Parameter(x.clone()) for x in init]
+    three = [torch.nn.Parameter(x.clone()) for x in init]
+    opt_one = LaProp(one, lr=0.01, warmup=2)
+    opt_three = LaProp([{'params': [p]} for p in three], lr=0.01, warmup=2)
+    for _ in range(4):
+        grads = [torch.randn_like(x) for x in init]
+        for ps, opt in ((one, opt_one), (three, opt_three)):
+            for p, g in zip(ps, grads):
+                p.grad = g.clone()
+            opt.step()
+    assert all(torch.equal(a, b) for a, b in zip(one, three))
+
+
+def test_adam_step_and_global_norm_clip():
+    # kind='adam' (the 2023 agent's): moments of the raw gradient, no AGC, the group's gradient
+    # scaled to at most `clip` in global norm; checked against torch.optim.Adam on the clipped gradient.
+    torch.manual_seed(1)
+    init = [torch.randn(5), torch.randn(2, 3)]
+    ours = [torch.nn.Parameter(x.clone()) for x in init]
+    ref = [torch.nn.Parameter(x.clone()) for x in init]
+    opt = LaProp(ours, lr=0.05, warmup=0, eps=1e-5, kind='adam', clip=2.0)
+    adam = torch.optim.Adam(ref, lr=0.05, betas=(0.9, 0.999), eps=1e-5)
+    for k in range(5):
+        grads = [torch.randn_like(x) * (10.0 if k % 2 else 0.1) for x in init]  # clipped, unclipped
+        norm = torch.sqrt(sum((g ** 2).sum() for g in grads))
+        scale = min(1.0, 2.0 / norm.item())
+        for p, q, g in zip(ours, ref, grads):
+            p.grad, q.grad = g.clone(), g * scale
+        stats = opt.step()
+        adam.step()
+        assert stats['clip_frac'].item() == (1.0 if scale < 1 else 0.0)
+        assert all(torch.allclose(p, q, rtol=1e-5, atol=1e-6) for p, q in zip(ours, ref))
+    # clip 0: no clipping at all, whatever the norm
+    p = torch.nn.Parameter(torch.zeros(2))
+    p.grad = torch.tensor([300.0, 400.0])
+    assert LaProp([p], lr=0.1, warmup=0, kind='adam').step()['clip_frac'].item() == 0.0
+    with pytest.raises(ValueError, match='laprop'):
+        LaProp([p], kind='sgd')
 
 
 # --- replay --------------------------------------------------------------------------------------

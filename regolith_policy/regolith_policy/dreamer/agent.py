@@ -112,12 +112,15 @@ class Agent(Policy):
         self.opt = None
         if self.device.type != 'meta':
             o = config.opt
-            actor_critic = [*self.net.actor.parameters(), *self.critic.parameters()]
-            ids = {id(p) for p in actor_critic}
+            actor, critic = list(self.net.actor.parameters()), list(self.critic.parameters())
+            ids = {id(p) for p in actor + critic}
             world_model = [p for p in self.modules.parameters() if id(p) not in ids]
-            groups = [{'params': world_model, 'lr': o.wm_lr or o.lr},
-                      {'params': actor_critic, 'lr': o.ac_lr or o.lr}]
-            self.opt = LaProp(groups, o.lr, o.warmup, o.agc, o.pmin, o.beta1, o.beta2, o.eps)
+            # three groups, as the 2023 agent's three optimizers (for LaProp, whose every step is
+            # per tensor, the same update as one group)
+            ac = {'lr': o.ac_lr or o.lr, 'eps': o.ac_eps or o.eps, 'clip': o.ac_clip}
+            groups = [{'params': world_model, 'lr': o.wm_lr or o.lr, 'eps': o.wm_eps or o.eps, 'clip': o.wm_clip},
+                      {'params': actor, **ac}, {'params': critic, **ac}]
+            self.opt = LaProp(groups, o.lr, o.warmup, o.agc, o.pmin, o.beta1, o.beta2, o.eps, kind=o.kind)
         self._metric_names: list[str] | None = None
 
     def parameter_counts(self) -> dict[str, int]:

@@ -92,6 +92,14 @@ class OptConfig:
     # official DMC curves used 1e-4 for the world model and 3e-5 for actor and critic (Adam).
     wm_lr: float = 0.0            # encoder, RSSM, decoder, reward and continue heads
     ac_lr: float = 0.0            # actor and critic
+    # 'laprop' (AGC, then LaProp: the current official) or 'adam' (the 2023 agent's: no AGC, each of
+    # world model, actor and critic clipped to a global gradient norm, then Adam; that agent used
+    # eps 1e-8 and clip 1000 for the world model, eps 1e-5 and clip 100 for actor and critic).
+    kind: str = 'laprop'
+    wm_eps: float = 0.0           # 0 = eps
+    ac_eps: float = 0.0           # 0 = eps (actor and critic)
+    wm_clip: float = 0.0          # adam only: global-norm clip, 0 = none
+    ac_clip: float = 0.0          # adam only: actor's and critic's each, 0 = none
 
 
 @dataclass
@@ -193,6 +201,23 @@ PRESETS: dict[str, dict] = {
     # (see PAPER_SPACES and agent.parameter_counts).
     'paper_proprio': _size(6144, 768, 48, 48, 768),
     'paper_visual': _size(6144, 768, 48, 48, 768),
+    # The 2023 agent behind the official DMC proprio curves, as far as this agent can express it
+    # (danijar/dreamerv3 of early 2023, configs.yaml defaults + dmc_proprio): GRU 512, 32 x 32
+    # latents, RSSM hidden 512, encoder and decoder 5 x 1024, heads 2 layers (of 1024 here: one MLP
+    # width serves all; 512 there), dyn 0.5, the backprop actor at outscale 1, no replay value loss,
+    # no replayed latents, uniform replay, Adam (1e-4 / eps 1e-8 / clip 1000 world model; 3e-5 /
+    # 1e-5 / 100 actor and critic) without warmup. Still unlike it: RMSNorm (LayerNorm there),
+    # the block GRU's input layers, the initializers.
+    'dmc2023': {
+        'model.deter': 512, 'model.blocks': 1, 'model.hidden': 512, 'model.classes': 32,
+        'model.units': 1024, 'model.enc_layers': 5, 'model.dec_layers': 5, 'model.rew_layers': 2,
+        'model.con_layers': 2, 'model.actor_layers': 2, 'model.critic_layers': 2,
+        'model.actor_outscale': 1.0,
+        'loss.dyn': 0.5, 'loss.actor_grad': 'backprop', 'loss.repval': 0.0,
+        'replay.context': False, 'replay.online': False,
+        'opt.kind': 'adam', 'opt.warmup': 0, 'opt.wm_lr': 1e-4, 'opt.ac_lr': 3e-5,
+        'opt.wm_eps': 1e-8, 'opt.ac_eps': 1e-5, 'opt.wm_clip': 1000.0, 'opt.ac_clip': 100.0,
+    },
     # Runs on CPU in seconds; learns the toy tasks of the tests.
     'debug': {
         'model.deter': 128, 'model.hidden': 64, 'model.stoch': 8, 'model.classes': 8,
