@@ -74,6 +74,7 @@ PIP_ONLY_MODULES = {
     "mujoco": "mujoco", "warp": "warp-lang", "pinocchio": "pin", "example_robot_data": "example-robot-data",
     "torch": "torch", "trimesh": "trimesh", "manifold3d": "manifold3d", "safetensors": "safetensors",
     "mcap": "mcap", "mcap_ros2": "mcap-ros2-support", "gymnasium": "gymnasium", "rosbags": "rosbags",
+    "foxglove": "foxglove-sdk",
 }
 # ROS packages that Python code imports without a *_msgs/_srvs/_interfaces name.
 ROS_PYTHON_PACKAGES = {

@@ -7,9 +7,11 @@ from __future__ import annotations
 import importlib
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -178,18 +180,112 @@ def payloads(bag: Path) -> dict[str, list[bytes]]:
     return {topic: list(seen) for topic, seen in out.items()}
 
 
+class Watcher(threading.Thread):
+    """Foxglove clients of a graph's bridge (test_foxglove_bridge's): one that subscribes to every
+    channel as it is advertised and reads all, and one that subscribes to everything and never reads."""
+
+    def __init__(self, port: int):
+        super().__init__(daemon=True)
+        self.port, self.done, self.client, self.error = port, threading.Event(), None, None
+
+    def run(self) -> None:
+        from test_foxglove_bridge import SUBPROTOCOL, Client, stalled_client
+        from websockets.exceptions import ConnectionClosed
+        from websockets.sync.client import connect
+        try:
+            while not self.done.is_set():  # until the bridge is up
+                try:
+                    ws = connect(f"ws://127.0.0.1:{self.port}", subprotocols=[SUBPROTOCOL], max_size=None)
+                    break
+                except OSError:
+                    time.sleep(0.2)
+            else:
+                return
+            with ws:
+                self.client, stalled = Client(ws), None
+                while not self.done.is_set():
+                    self.client.pump(timeout=0.2)
+                    new = [t for t in self.client.channels if t not in self.client.subscriptions.values()]
+                    if new:
+                        self.client.subscribe(*new)
+                    if stalled is None and "/joint_states" in self.client.channels:
+                        stalled = stalled_client(self.port, [c["id"] for c in self.client.channels.values()])
+                if stalled is not None:
+                    stalled.close()
+        except ConnectionClosed:  # the graph ended: the bridge closes its clients
+            pass
+        except Exception as err:  # noqa: BLE001 (reported by the test)
+            self.error = err
+
+
 def test_two_lockstep_runs_record_byte_identical_payloads(recorded_run, tmp_path, shared_cache):
     """The default graph in lockstep is bit-reproducible: every topic but the wall-clock ones, depth
-    images included (a frame waits for its own cloud), the same bytes in the same order."""
+    images included (a frame waits for its own cloud), the same bytes in the same order. The second
+    run serves itself live to Foxglove (graph.foxglove) with a reading and a never-reading client: what
+    the reader gets is the graph's own messages, and the bag is the same as without the bridge."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(next(conftest._domain_ids)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag_a, _ = recorded_run
     bag_b = tmp_path / "bag"
-    run_graph(env, shared_cache, bag_b, *WITH_CAMERA)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    watcher = Watcher(port)
+    watcher.start()
+    try:
+        run_graph(env, shared_cache, bag_b, *WITH_CAMERA, "--set", "graph.foxglove=true",
+                  "--set", f"foxglove_bridge.port={port}")
+    finally:
+        watcher.done.set()
+        watcher.join(timeout=10)
     a, b = payloads(bag_a), payloads(bag_b)
     assert a.keys() == b.keys() and {"/camera_front/depth/image_raw", "/regolith/points"} <= a.keys()
     assert len(a["/camera_front/depth/image_raw"]) == 6  # a frame every 0.2 s of the 1 s episode
     differing = {t: sum(x != y for x, y in zip(a[t], b[t])) + abs(len(a[t]) - len(b[t])) for t in a if a[t] != b[t]}
     assert not differing, f"messages that differ between the runs, per topic: {differing}"
+
+    assert watcher.error is None and watcher.client is not None, watcher.error
+    seen = watcher.client.messages
+    shown = {"/joint_states", "/tool/wrench", "/camera_front/depth/image_raw", "/camera_side/depth/image_raw",
+             "/regolith/points", "/regolith/metrics", "/reward_terms", "/frames", "/robot_description",
+             "/scene/tool", "/scene/terrain"}
+    assert shown <= {t for t, m in seen.items() if m}, sorted((t, len(m)) for t, m in seen.items())
+    # the graph's own bytes: every joint state the reader got is one the bag has
+    recorded = set(b["/joint_states"])
+    assert len(seen["/joint_states"]) > 50 and set(seen["/joint_states"]) <= recorded
+    # docs/foxglove_layout.json shows only topics the live graph serves
+    assert layout_topics() <= {t for t, m in seen.items() if m}, layout_topics() - set(seen)
+
+
+def layout_topics() -> set[str]:
+    """Every topic docs/foxglove_layout.json names (3D topics and layers, images, plots, raw messages)."""
+    import json
+    import re
+    found = set()
+
+    def walk(x):
+        if isinstance(x, dict):
+            for key, value in x.items():
+                if key in ("topic", "imageTopic", "calibrationTopic") and isinstance(value, str):
+                    found.add(value)
+                elif key in ("topicPath", "value") and isinstance(value, str):
+                    found.add(re.match(r"(/[\w/]+?)(\.|\[|$)", value).group(1))
+                elif key == "topics" and isinstance(value, dict):
+                    found.update(value)
+                walk(value)
+        elif isinstance(x, list):
+            for item in x:
+                walk(item)
+    walk(json.loads((REPO / "docs/foxglove_layout.json").read_text()))
+    return found
+
+
+def test_the_foxglove_layout_is_the_scripts_and_names_the_graphs_topics():
+    result = subprocess.run([sys.executable, str(REPO / "scripts/foxglove_layout.py"), "--check"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stdout + result.stderr
+    topics = layout_topics()
+    assert {"/robot_description", "/scene/tool", "/scene/terrain", "/regolith/points", "/joint_states",
+            "/camera_front/depth/image_raw", "/camera_side/depth/image_raw", "/regolith/metrics"} <= topics
 
 
 def test_replay_into_a_fresh_controller_reproduces_the_efforts(recorded_run, tmp_path, ros_env, processes):

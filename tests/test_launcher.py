@@ -57,6 +57,30 @@ def test_overrides_are_yaml_and_bad_files_are_clear_errors(tmp_path):
         load_config(CONFIG / "graph.yaml", {"planner": {"rate": 1}})
 
 
+def test_the_foxglove_switch_runs_the_bridge_which_the_simulator_never_waits_for(tmp_path):
+    off = load_config(CONFIG / "graph.yaml")
+    assert off["graph"]["foxglove"] is False and off["nodes"]["foxglove_bridge"]["enabled"] is False
+    on = load_config(CONFIG / "graph.yaml", parse_overrides(["graph.foxglove=true", "foxglove_bridge.port=9001"]))
+    bridge = on["nodes"]["foxglove_bridge"]
+    assert bridge["enabled"] is True and bridge["parameters"] == {"port": 9001, "address": "127.0.0.1"}
+    # not a state listener: the simulator waits for the same nodes with or without it
+    assert simulator_parameters(on, tmp_path)["wait_for_subscribers"] == \
+        simulator_parameters(off, tmp_path)["wait_for_subscribers"]
+    # a file without the section gets the default node; every config extending graph.yaml has the switch
+    bare = tmp_path / "bare.yaml"
+    bare.write_text("graph: {foxglove: true}\nnodes: {simulator: {package: regolith_sim, executable: simulator}}\n")
+    assert load_config(bare)["nodes"]["foxglove_bridge"] == {
+        "package": "regolith_bringup", "executable": "foxglove_bridge", "enabled": True}
+    for name in ("train.yaml", "visual.yaml", "train_visual.yaml"):
+        assert load_config(CONFIG / name, {"graph": {"foxglove": True}})["nodes"]["foxglove_bridge"]["enabled"]
+    with pytest.raises(ConfigError, match="graph.foxglove must be true or false"):
+        load_config(CONFIG / "graph.yaml", {"graph": {"foxglove": "yes"}})
+    from regolith_bringup.launcher import check_parameters
+    with pytest.raises(ConfigError, match="foxglove_bridge"):
+        check_parameters(load_config(CONFIG / "graph.yaml", {"graph": {"foxglove": True},
+                                                             "foxglove_bridge": {"port": 70000}}))
+
+
 def test_the_nodes_get_the_packages_fast_dds_profile_unless_one_is_chosen(monkeypatch):
     from regolith_bringup.launcher import node_environment
     monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)

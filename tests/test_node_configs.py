@@ -71,12 +71,23 @@ def _recorder():
     return RecorderNode, (RecorderConfig,)
 
 
+def _foxglove_bridge():
+    from regolith_bringup.nodes import foxglove_bridge
+    from regolith_bringup.nodes.parameters import FoxgloveBridgeConfig
+
+    def build():  # without its WebSocket server (no port taken): the parameters come before it
+        with mock.patch.object(foxglove_bridge, "LiveServer", mock.MagicMock()):
+            return foxglove_bridge.FoxgloveBridgeNode()
+    return build, (FoxgloveBridgeConfig,)
+
+
 NODE_CONFIGS = {  # node -> (its yaml, the node's name in it, () -> (node class, config dataclasses))
     "controller": ("regolith_osc_controller/config/controller.yaml", "controller", _controller),
     "policy": ("regolith_policy/config/policy.yaml", "policy", _policy),
     "simulator": ("regolith_sim/config/simulator.yaml", "simulator", _simulator),
     "depth_camera": ("regolith_sim/config/depth_camera.yaml", "depth_camera", _depth_camera),
     "recorder": ("ros2_ws/src/regolith_bringup/config/recorder.yaml", "/**", _recorder),  # any node name
+    "foxglove_bridge": ("ros2_ws/src/regolith_bringup/config/foxglove_bridge.yaml", "/**", _foxglove_bridge),
 }
 
 

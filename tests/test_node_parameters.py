@@ -66,6 +66,10 @@ def declared(monkeypatch, package, exe, args=()) -> dict:
         cls = depth_camera.DepthCameraNode
     elif exe == "controller":
         from regolith_osc_controller.nodes.controller import ControllerNode as cls
+    elif exe == "foxglove_bridge":
+        from regolith_bringup.nodes import foxglove_bridge
+        monkeypatch.setattr(foxglove_bridge, "LiveServer", _stop)  # no WebSocket server: it comes after
+        cls = foxglove_bridge.FoxgloveBridgeNode
     else:
         from regolith_policy.nodes.policy import PolicyNode as cls
     seen = {}
@@ -88,7 +92,8 @@ def declared(monkeypatch, package, exe, args=()) -> dict:
 
 
 NODE_KINDS = [("regolith_sim", "simulator"), ("regolith_sim", "depth_camera"),
-              ("regolith_osc_controller", "controller"), ("regolith_policy", "policy")]
+              ("regolith_osc_controller", "controller"), ("regolith_policy", "policy"),
+              ("regolith_bringup", "foxglove_bridge")]
 
 
 def bad_values(rule, default) -> list:
@@ -103,7 +108,8 @@ def bad_values(rule, default) -> list:
         out = [3, True, ["a"]]
     elif isinstance(default, (list, tuple)):
         fixed = not isinstance(rule, R.Items) or rule.length is not None  # ControllerConfig's are fixed too
-        out = ["a list?", 3, [object.__name__] * len(default)] + ([list(default[:-1])] if default and fixed else [])
+        wrong = [object.__name__] * len(default) if default else [3]  # elements of the wrong type
+        out = ["a list?", 3, wrong] + ([list(default[:-1])] if default and fixed else [])
         out += [[]] if isinstance(rule, R.Items) and rule.min_length else []
     else:
         out = []
@@ -138,7 +144,7 @@ def test_every_declared_parameter_has_a_rule_that_takes_its_default_and_refuses_
     if exe == "policy":  # the agent's own parameters are declared for that agent only
         params.update(declared(monkeypatch, package, exe, ["-p", "agent:=random"]))
     params = {n: v for n, v in params.items() if n not in R.COMMON}
-    assert len(params) >= 10, params
+    assert len(params) >= (7 if exe == "foxglove_bridge" else 10), params
     unruled = [n for n in params if rules.rule(n) is None]
     assert not unruled, f"{exe} declares parameters without a rule: {unruled}"
     for name, default in params.items():

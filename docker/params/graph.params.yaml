@@ -46,3 +46,8 @@ recorder:
     output: ''
     use_sim_time: false
     all_topics: true
+foxglove_bridge:
+  ros__parameters:
+    port: 8765
+    address: 127.0.0.1
+    use_sim_time: true

@@ -44,7 +44,7 @@ Q_DEFAULT = np.array([0.0, 0.1, 0.0, -2.0, 0.0, 2.1, np.pi / 4])
 
 
 _URDF_RELATIVE = "example-robot-data/robots/panda_description"
-_PACKAGE_URL = f"package://{_URDF_RELATIVE}"
+PACKAGE_URL = f"package://{_URDF_RELATIVE}"  # the URDF's mesh URLs start so; description_dir() is where they lead
 _DROPPED_LINKS = {"panda_hand", "panda_hand_tcp", "panda_leftfinger", "panda_rightfinger"}
 
 
@@ -63,9 +63,13 @@ def description_dir() -> Path:
                             + ", ".join(map(str, candidates)) + ")")
 
 
-@functools.lru_cache(maxsize=1)
-def arm_urdf() -> str:
-    """The Panda URDF without hand and fingers, with absolute mesh paths."""
+@functools.lru_cache(maxsize=2)
+def arm_urdf(mesh_urls: str = "file") -> str:
+    """The Panda URDF without hand and fingers, with absolute mesh paths (mesh_urls='file'), or with
+    the wheel's package:// URLs left as they are (mesh_urls='package': for a viewer that fetches the
+    meshes by URL, as Foxglove does through the live bridge; PACKAGE_URL is their prefix)."""
+    if mesh_urls not in ("file", "package"):
+        raise ValueError(f"mesh_urls must be 'file' or 'package', not {mesh_urls!r}")
     root_dir = description_dir()
     robot = ET.parse(root_dir / "urdf/panda.urdf").getroot()
     for element in list(robot):
@@ -73,8 +77,9 @@ def arm_urdf() -> str:
         dropped_joint = element.tag == "joint" and element.find("child").get("link") in _DROPPED_LINKS
         if dropped_link or dropped_joint:
             robot.remove(element)
-    for mesh in robot.iter("mesh"):
-        mesh.set("filename", mesh.get("filename").replace(_PACKAGE_URL, str(root_dir)))
+    if mesh_urls == "file":
+        for mesh in robot.iter("mesh"):
+            mesh.set("filename", mesh.get("filename").replace(PACKAGE_URL, str(root_dir)))
     return ET.tostring(robot, encoding="unicode")
 
 

@@ -21,7 +21,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- No rosdep key: pip-installed from requirements/python.txt (scripts/setup.sh, docker/Dockerfile):
-       mcap (bag writer); optional chunk codecs: backports.zstd or zstandard, lz4. -->
+       mcap (bag writer); optional chunk codecs: backports.zstd or zstandard, lz4; foxglove-sdk
+       (the Foxglove bridge's WebSocket server) and pin (its arm frames). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -25,6 +25,7 @@ setup(
             "graph = regolith_bringup.launcher:main",
             "recorder = regolith_bringup.nodes.recorder:main",
             "player = regolith_bringup.nodes.player:main",
+            "foxglove_bridge = regolith_bringup.nodes.foxglove_bridge:main",
         ],
     },
 )

@@ -3,9 +3,11 @@
 graph:
   use_sim_time: true
   required: [simulator]          # the graph stops when the simulator has run its episodes
-  stop_order: [policy, controller, depth_camera, simulator, recorder]
+  stop_order: [foxglove_bridge, policy, controller, depth_camera, simulator, recorder]
   state_listeners: [controller, policy, depth_camera, recorder]   # the simulator waits for them
   command_sources: [policy]      # ... and for an osc_command writer of one of these
+  foxglove: false                # true (or --set graph.foxglove=true): watch the graph live in Foxglove,
+                                 # ws://127.0.0.1:8765 (the foxglove_bridge node below; README)
 
 nodes:
   simulator:
@@ -66,3 +68,11 @@ nodes:
       use_sim_time: false        # log times from the middleware's wall clock, as rosbag2 does by default
                                  # (with sim time it would drop everything before its first /clock)
       all_topics: true
+
+  foxglove_bridge:               # on with graph.foxglove; never a state listener: the graph never waits for it
+    package: regolith_bringup
+    executable: foxglove_bridge
+    enabled: false               # graph.foxglove decides
+    parameters:
+      port: 8765
+      address: 127.0.0.1         # this machine only; 0.0.0.0 serves other hosts too

@@ -8,7 +8,7 @@ extends: graph.yaml
 
 graph:
   required: [trainer]            # the graph stops when the trainer has run its steps
-  stop_order: [trainer, controller, depth_camera, simulator, recorder]
+  stop_order: [foxglove_bridge, trainer, controller, depth_camera, simulator, recorder]
   state_listeners: [controller, trainer, depth_camera, recorder]
   command_sources: [trainer]
 

@@ -10,6 +10,7 @@ The file:
       stop_order: [policy, controller, depth_camera, simulator, recorder]   # recorder last
       state_listeners: [controller, policy, recorder]   # the simulator waits for them (and for
       command_sources: [policy]                         # an osc_command writer of these)
+      foxglove: false             # true: the foxglove_bridge node serves the graph live to Foxglove
     nodes:
       simulator:                  # the node's name; also its section in the parameters file
         package: regolith_sim
@@ -61,8 +62,11 @@ NODE_RULES = {
     ("regolith_policy", "policy"): ("regolith_policy.nodes.parameters", "POLICY"),
     ("regolith_policy", "trainer"): ("regolith_policy.nodes.parameters", "TRAINER"),
     ("regolith_bringup", "recorder"): ("regolith_bringup.nodes.parameters", "RECORDER"),
+    ("regolith_bringup", "foxglove_bridge"): ("regolith_bringup.nodes.parameters", "FOXGLOVE_BRIDGE"),
 }
-DEFAULT_STOP_ORDER = ["policy", "controller", "depth_camera", "simulator", "recorder"]
+DEFAULT_STOP_ORDER = ["foxglove_bridge", "policy", "controller", "depth_camera", "simulator", "recorder"]
+# graph.foxglove: true runs this node (a section of that name in the file is used instead, if any)
+FOXGLOVE_NODE = {"package": "regolith_bringup", "executable": "foxglove_bridge"}
 
 
 class ConfigError(ValueError):
@@ -100,12 +104,21 @@ def load_config(path: Path, overrides: dict | None = None) -> dict:
         if not isinstance(node, dict) or "package" not in node or "executable" not in node:
             raise ConfigError(f"{path}: node {name!r} needs 'package' and 'executable'")
     for name, params in (overrides or {}).items():
+        if name == "graph":  # graph.foxglove=true and the like
+            config["graph"] = {**(config.get("graph") or {}), **params}
+            continue
         if name not in config["nodes"]:
             raise ConfigError(f"override for unknown node {name!r}")
         params = dict(params)
         if "enabled" in params:  # node.enabled=false switches a node off; the rest are parameters
             config["nodes"][name]["enabled"] = bool(params.pop("enabled"))
         config["nodes"][name].setdefault("parameters", {}).update(params)
+    foxglove = (config.get("graph") or {}).get("foxglove")
+    if foxglove is not None:  # the switch decides whether the bridge runs (its section, or the default one)
+        if not isinstance(foxglove, bool):
+            raise ConfigError(f"graph.foxglove must be true or false, not {foxglove!r}")
+        bridge = config["nodes"].setdefault("foxglove_bridge", dict(FOXGLOVE_NODE))
+        bridge["enabled"] = foxglove
     return config
 
 

@@ -1,7 +1,8 @@
 """The recorder's parameters: RecorderConfig (config/recorder.yaml lists the same names and defaults),
 the rules they are checked by (RECORDER: the node's and the graph launcher's check), and the command
 line (`ros2 bag record`'s options, add_record_arguments) they meet: an option given there wins over the
-parameter of the same name.
+parameter of the same name. The Foxglove bridge's: FoxgloveBridgeConfig and FOXGLOVE_BRIDGE
+(config/foxglove_bridge.yaml).
 
 Light on purpose (no rclpy): the launcher imports RECORDER to check a whole graph before anything
 starts; the options as a whole (check_options) and the bag's default name are
@@ -73,6 +74,30 @@ RECORDER = NodeRules('recorder', {
     'storage_preset_profile': Choice(*STORAGE_PRESETS),
     'flush_interval': positive,
     'custom_data': Check(_custom_data, 'a list of key=value strings'),
+})
+
+
+@dataclasses.dataclass(frozen=True)
+class FoxgloveBridgeConfig:
+    """The Foxglove bridge's parameters (nodes/foxglove_bridge.py)."""
+
+    port: int = 8765  # WebSocket port; 0 = any free port (the one bound is logged)
+    address: str = "127.0.0.1"  # the interface to listen on (0.0.0.0: every one, other hosts too)
+    topics: tuple[str, ...] = ()  # topics to serve; none: every topic (hidden ones aside)
+    exclude_regex: str = ""  # ... but not those this regular expression finds
+    tf_rate: float = 50.0  # Hz: the most the arm's frames are sent (from /joint_states, 250 Hz)
+    backlog: int = 256  # messages queued per client; a slower client loses its oldest
+    polling_interval: int = 500  # ms between looks at the graph for new topics
+
+
+FOXGLOVE_BRIDGE = NodeRules('foxglove_bridge', {
+    'port': Number(0, 65535, integer=True, note='0: any free port'),
+    'address': Text(r'\S+', 'a host name or IP address'),
+    'topics': _topics,
+    'exclude_regex': regex,
+    'tf_rate': positive,
+    'backlog': Number(1, integer=True),
+    'polling_interval': Number(1, integer=True, note='ms'),
 })
 
 
