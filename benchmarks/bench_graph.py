@@ -16,9 +16,10 @@ written too.
 Each node's CPU (user + system from /proc, its C++ DDS threads included) over the episode is written
 too, as cores and as milliseconds per physics step: the latter is what a node costs whatever else
 the machine runs. --baseline DIR adds the full graph of another checkout (set up with
-scripts/setup.sh, e.g. the main branch's) as a fourth variant of the same rounds: an A/B of a change.
+scripts/setup.sh, e.g. the main branch's) as a further variant of the same rounds: an A/B of a change;
+--foxglove adds the full graph served live (graph.foxglove) to one Foxglove client reading every channel.
 
-    python benchmarks/bench_graph.py [--rounds 3] [--duration 5] [--particles 3000] [--baseline DIR]
+    python benchmarks/bench_graph.py [--rounds 3] [--duration 5] [--particles 3000] [--foxglove] [--baseline DIR]
 
 Writes benchmarks/results/graph_cpu.json.
 """
@@ -31,7 +32,9 @@ import json
 import os
 import platform
 import re
+import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -97,15 +100,68 @@ def node_cpu_seconds(root_pid: int) -> dict[str, float]:
     return out
 
 
+class FoxgloveClient(threading.Thread):
+    """One Foxglove client of the graph's bridge that subscribes to every channel as it is
+    advertised and reads everything (what a person watching the graph costs it)."""
+
+    def __init__(self, port: int):
+        super().__init__(daemon=True)
+        self.port, self.done, self.messages = port, threading.Event(), 0
+
+    def run(self) -> None:
+        from websockets.exceptions import ConnectionClosed
+        from websockets.sync.client import connect
+        while not self.done.is_set():
+            try:
+                ws = connect(f"ws://127.0.0.1:{self.port}", subprotocols=["foxglove.sdk.v1"], max_size=None)
+                break
+            except OSError:
+                time.sleep(0.2)
+        else:
+            return
+        subscribed: set[int] = set()
+        try:
+            with ws:
+                while not self.done.is_set():
+                    try:
+                        frame = ws.recv(timeout=0.2)
+                    except TimeoutError:
+                        continue
+                    if isinstance(frame, bytes):
+                        self.messages += 1
+                        continue
+                    op = json.loads(frame)
+                    if op.get("op") == "advertise":
+                        new = [c["id"] for c in op["channels"] if c["id"] not in subscribed]
+                        subscribed.update(new)
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c, "channelId": c}
+                                                                                  for c in new]}))
+        except ConnectionClosed:  # the graph ended
+            pass
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def over_topics(duration: float, particles: int, iterations: int, full: bool, domain: int,
-                root: Path | None = None) -> tuple[float, dict]:
+                root: Path | None = None, foxglove: bool = False) -> tuple[float, dict]:
     """Steps per wall second of the episode, and each node's CPU use over it (cores). root: another
-    checkout (set up with scripts/setup.sh) whose graph runs instead, its env.sh sourced over ours."""
+    checkout (set up with scripts/setup.sh) whose graph runs instead, its env.sh sourced over ours.
+    foxglove: the full graph served live (graph.foxglove) to one client that reads every channel."""
     sets = {"simulator.particles": particles, "simulator.iterations": iterations,
             "simulator.episode_duration": duration, "simulator.seed": 0,
             "recorder.output": f"/tmp/bench_graph_{domain}"}
     if not full:
         sets.update({"depth_camera.enabled": "false", "recorder.enabled": "false"})
+    client = None
+    if foxglove:
+        port = free_port()
+        sets.update({"graph.foxglove": "true", "foxglove_bridge.port": port})
+        client = FoxgloveClient(port)
+        client.start()
     graph = GRAPH if root is None else root / GRAPH.relative_to(ROOT)
     cmd = ["ros2", "run", "regolith_bringup", "graph", str(graph)]
     for key, value in sets.items():
@@ -122,6 +178,12 @@ def over_topics(duration: float, particles: int, iterations: int, full: bool, do
             marks[found.group(2).strip()] = float(found.group(1))
             cpu[found.group(2).strip()] = node_cpu_seconds(proc.pid)
     proc.wait(timeout=1800)
+    if client is not None:
+        client.done.set()
+        client.join(timeout=5)
+        if not client.messages:
+            raise RuntimeError("the Foxglove client got no message from the graph's bridge")
+        print(f"            the Foxglove client read {client.messages} messages")
     out = "".join(lines)
     if "episode 1:" not in marks or "episode 1 done" not in marks:
         raise RuntimeError("the graph did not finish its episode:\n" + out[-3000:])
@@ -156,6 +218,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/graph_cpu.json")
     parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID") or 71),
                         help="ROS_DOMAIN_ID of the graphs (one after the other; default: the shell's, else 71)")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="a fourth variant: the full graph served to one Foxglove client (graph.foxglove)")
     parser.add_argument("--baseline", type=Path, default=None,
                         help="another checkout (e.g. the main branch's) whose full graph runs as a fourth variant")
     args = parser.parse_args()
@@ -166,6 +230,9 @@ def main() -> None:
     variants = {"in_process": lambda: (in_process(args.duration, args.particles, args.iterations), None),
                 "graph_core": lambda: over_topics(args.duration, args.particles, args.iterations, False, domain),
                 "graph_full": lambda: over_topics(args.duration, args.particles, args.iterations, True, domain)}
+    if args.foxglove:  # the full graph watched live: what one Foxglove client costs it
+        variants["graph_full_foxglove"] = lambda: over_topics(args.duration, args.particles, args.iterations, True,
+                                                              domain, foxglove=True)
     if args.baseline is not None:  # the same full graph from another checkout: an A/B in the same rounds
         variants["graph_full_baseline"] = lambda: over_topics(args.duration, args.particles, args.iterations, True,
                                                               domain, args.baseline.resolve())
