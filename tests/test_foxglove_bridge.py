@@ -269,6 +269,7 @@ def test_bad_parameters_and_a_taken_port_exit_2_with_one_line(ros_env):
     cases = [("tf_rate:=0.0", "'tf_rate' = 0.0 is not allowed"), ("backlog:=0", "'backlog' = 0 is not allowed"),
              ("no_such:=1", "'no_such' = 1 is not allowed"),
              (f"port:={taken.getsockname()[1]}", "cannot serve on 127.0.0.1:")]
+    procs = []
     try:
         procs = [(expected, subprocess.Popen([*BRIDGE, "-p", param], env=ros_env, stdout=subprocess.PIPE,
                                              stderr=subprocess.STDOUT, text=True)) for param, expected in cases]
@@ -277,6 +278,10 @@ def test_bad_parameters_and_a_taken_port_exit_2_with_one_line(ros_env):
             assert proc.returncode == 2 and "Traceback" not in out, out
             assert len([line for line in out.splitlines() if expected in line]) == 1, out
     finally:
+        for _, proc in procs:  # none left behind when one of them failed
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
         taken.close()
 
 
@@ -426,7 +431,7 @@ def test_the_live_server_alone_replays_only_latched_messages_to_each_new_subscri
                 assert c.messages == {"/latched": [b"last"], "/stream": [b"now"]}
                 assert c.log_times == {"/latched": [42], "/stream": [42]}  # the clock given: the node's
     finally:
-        live.close()
+        assert live.close()  # no client left that holds the server
 
 
 def test_the_sdks_log_goes_to_the_node_by_level_and_a_repeat_once():

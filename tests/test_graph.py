@@ -201,15 +201,18 @@ class Watcher(threading.Thread):
                     time.sleep(0.2)
             else:
                 return
-            with ws:
-                self.client, stalled = Client(ws), None
-                while not self.done.is_set():
-                    self.client.pump(timeout=0.2)
-                    new = [t for t in self.client.channels if t not in self.client.subscriptions.values()]
-                    if new:
-                        self.client.subscribe(*new)
-                    if stalled is None and "/joint_states" in self.client.channels:
-                        stalled = stalled_client(self.port, [c["id"] for c in self.client.channels.values()])
+            stalled = None
+            try:
+                with ws:
+                    self.client = Client(ws)
+                    while not self.done.is_set():
+                        self.client.pump(timeout=0.2)
+                        new = [t for t in self.client.channels if t not in self.client.subscriptions.values()]
+                        if new:
+                            self.client.subscribe(*new)
+                        if stalled is None and "/joint_states" in self.client.channels:
+                            stalled = stalled_client(self.port, [c["id"] for c in self.client.channels.values()])
+            finally:
                 if stalled is not None:
                     stalled.close()
         except ConnectionClosed:  # the graph ended: the bridge closes its clients

@@ -71,6 +71,9 @@ def test_the_foxglove_switch_runs_the_bridge_which_the_simulator_never_waits_for
     bare.write_text("graph: {foxglove: true}\nnodes: {simulator: {package: regolith_sim, executable: simulator}}\n")
     assert load_config(bare)["nodes"]["foxglove_bridge"] == {
         "package": "regolith_bringup", "executable": "foxglove_bridge", "enabled": True}
+    # ... whose parameters can be set like any node's
+    assert load_config(bare, {"foxglove_bridge": {"port": 9002}})["nodes"]["foxglove_bridge"]["parameters"] == {
+        "port": 9002}
     for name in ("train.yaml", "visual.yaml", "train_visual.yaml"):
         assert load_config(CONFIG / name, {"graph": {"foxglove": True}})["nodes"]["foxglove_bridge"]["enabled"]
     with pytest.raises(ConfigError, match="graph.foxglove must be true or false"):

@@ -69,7 +69,7 @@ nodes:
                                  # (with sim time it would drop everything before its first /clock)
       all_topics: true
 
-  foxglove_bridge:               # on with graph.foxglove; never a state listener: the graph never waits for it
+  foxglove_bridge:               # on with graph.foxglove; no state listener: the lockstep never waits for it
     package: regolith_bringup
     executable: foxglove_bridge
     enabled: false               # graph.foxglove decides

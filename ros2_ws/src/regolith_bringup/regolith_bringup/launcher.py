@@ -103,22 +103,21 @@ def load_config(path: Path, overrides: dict | None = None) -> dict:
     for name, node in config["nodes"].items():
         if not isinstance(node, dict) or "package" not in node or "executable" not in node:
             raise ConfigError(f"{path}: node {name!r} needs 'package' and 'executable'")
-    for name, params in (overrides or {}).items():
-        if name == "graph":  # graph.foxglove=true and the like
-            config["graph"] = {**(config.get("graph") or {}), **params}
-            continue
+    overrides = dict(overrides or {})
+    if "graph" in overrides:  # graph.foxglove=true and the like
+        config["graph"] = {**(config.get("graph") or {}), **overrides.pop("graph")}
+    foxglove = (config.get("graph") or {}).get("foxglove")
+    if foxglove is not None:  # the switch decides whether the bridge runs (its section, or the default one)
+        if not isinstance(foxglove, bool):
+            raise ConfigError(f"graph.foxglove must be true or false, not {foxglove!r}")
+        config["nodes"].setdefault("foxglove_bridge", dict(FOXGLOVE_NODE))["enabled"] = foxglove
+    for name, params in overrides.items():
         if name not in config["nodes"]:
             raise ConfigError(f"override for unknown node {name!r}")
         params = dict(params)
         if "enabled" in params:  # node.enabled=false switches a node off; the rest are parameters
             config["nodes"][name]["enabled"] = bool(params.pop("enabled"))
         config["nodes"][name].setdefault("parameters", {}).update(params)
-    foxglove = (config.get("graph") or {}).get("foxglove")
-    if foxglove is not None:  # the switch decides whether the bridge runs (its section, or the default one)
-        if not isinstance(foxglove, bool):
-            raise ConfigError(f"graph.foxglove must be true or false, not {foxglove!r}")
-        bridge = config["nodes"].setdefault("foxglove_bridge", dict(FOXGLOVE_NODE))
-        bridge["enabled"] = foxglove
     return config
 
 

@@ -7,8 +7,9 @@ forwarded as the CDR bytes they arrived in: nothing is decoded on that path. A l
 message and logs it again whenever a client subscribes, since the SDK replays nothing itself.
 
 Never holding the graph back: log() only queues, per client (message_backlog_size); a client that
-reads too slowly loses its oldest data messages, one that stops reading altogether is dropped by
-the SDK, and neither changes what the others get.
+reads too slowly, or not at all, loses its oldest data messages (the SDK logs each drop), and
+neither changes what the others get. Such a client keeps the SDK's stop() waiting for ever: close()
+gives up after its timeout (the bridge node then exits without the SDK's exit hook).
 
 PackageAssets serves the URDF's package:// meshes (the 'assets' capability: Foxglove's URDF layer
 fetches them through the connection) from one folder, and nothing outside it.

@@ -11,10 +11,13 @@ package:// meshes served over the connection), /frames (the arm's frames from /j
 tf_rate Hz and only while someone listens), /scene/tool and /scene/terrain (from /tool/geometry and
 /terrain; regolith_bringup.scene).
 
-Never a load on the lockstep graph: every subscription is best effort (a reliable writer never waits
-for it), except the transient-local topics' (reliable, transient local, depth 1: their last message
-reaches the bridge however late it comes; they are published once an episode); a client too slow
-for the messages loses its own oldest ones, nobody else's.
+Never a load on the lockstep graph: every streaming subscription is best effort (no writer waits for
+it); the transient-local topics' are reliable (transient local, depth 1: their last message reaches
+the bridge however late it comes; a best-effort reader was not sent it), so the simulator's wait at
+an episode start for its episode, tool and terrain to be acknowledged counts this reader as any
+other: DDS threads acknowledge without Python, in microseconds, and a bridge process stopped dead
+costs that wait its limit (5 s a message). A client too slow for the messages loses its own oldest
+ones, nobody else's.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ class FoxgloveBridgeNode(Node):
         self.received = 0  # messages taken
         self._next_frames = 0.0  # time.monotonic() of the next /frames message allowed
         self.stopped = True  # False once close() found the server still waiting for a client
+        self._newest_state: tuple[bytes, int] | None = None  # the last /joint_states taken, not yet framed
         log = self.get_logger()
         self._log_handler = ForwardLog(log.debug, log.info, log.warning, log.error)
         sdk_log = logging.getLogger("foxglove")  # the SDK logs through Python logging: into the node's log
@@ -94,8 +98,9 @@ class FoxgloveBridgeNode(Node):
         self.create_timer(c.polling_interval / 1000.0, self.discover)
 
     def _now_ns(self) -> int:
-        """Log time: the node's clock (sim time with use_sim_time), the wall clock before the first /clock."""
-        return self.get_clock().now().nanoseconds or time.time_ns()
+        """Log time: the node's clock (sim time with use_sim_time: 0 until the first /clock, and the
+        first episode starts at 0, so no wall-clock fallback that would put 1.8e18 beside 1e9)."""
+        return self.get_clock().now().nanoseconds
 
     def discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -124,6 +129,7 @@ class FoxgloveBridgeNode(Node):
             if name not in self._inputs:
                 return self._skip(name, f"no installed definition of '{type_name}', or the bridge's own topic")
             forward = False
+        # latched: reliable, as a best-effort reader was not sent the writer's history (tried)
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if latched else QUEUE_DEPTH,
                          reliability=ReliabilityPolicy.RELIABLE if latched and request.reliable
                          else ReliabilityPolicy.BEST_EFFORT,
@@ -141,6 +147,7 @@ class FoxgloveBridgeNode(Node):
         def callback(data: bytes) -> None:
             handle(data)
             self.drain_all()  # the executor would take one message per topic per wait: take the rest now
+            self._send_frames()
 
         sub = self.create_subscription(msg_class, name, callback, qos, raw=True)
         self._takers.append((sub, msg_class, handle))
@@ -156,8 +163,12 @@ class FoxgloveBridgeNode(Node):
                     handle(taken[0])
 
     def _on_joint_states(self, data: bytes, now: int) -> None:
-        if not self.live.has_sinks(FRAMES) or time.monotonic() < self._next_frames:
-            return  # nobody looks, or the last frames are too recent: not even decoded
+        self._newest_state = (data, now)  # the frames come from a batch's newest (_send_frames)
+
+    def _send_frames(self) -> None:
+        if self._newest_state is None or not self.live.has_sinks(FRAMES) or time.monotonic() < self._next_frames:
+            return  # nothing new, nobody looks, or the last frames are too recent: not even decoded
+        (data, now), self._newest_state = self._newest_state, None
         self._next_frames = time.monotonic() + 1.0 / self.config.tf_rate
         msg = deserialize_message(data, JointState)
         try:
