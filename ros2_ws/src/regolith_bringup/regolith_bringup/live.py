@@ -138,10 +138,9 @@ class LiveServer:
 
     def close(self, timeout: float = 5.0) -> bool:
         """Stop serving; False if the server had not stopped within `timeout` s. The SDK's stop()
-        holds the GIL while it waits for its clients' tasks, and a task of a client whose outbox is
-        full needs the GIL (the log handler): called on this thread it deadlocked (a bridge in a graph
-        with a never-reading client hung on SIGINT); from a thread of its own, with this one waiting
-        without the GIL, it takes milliseconds."""
+        does not return while a client that reads nothing holds a full outbox (a bridge in a graph
+        with such a client hung on SIGINT), so it runs on a thread of its own and is given `timeout`;
+        otherwise it takes milliseconds."""
         stopper = threading.Thread(target=self._server.stop, name="foxglove-stop", daemon=True)
         stopper.start()
         stopper.join(timeout)
