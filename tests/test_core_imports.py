@@ -1,4 +1,5 @@
-"""The physics, control and learning cores import without rclpy (they run on the GPU machine and
+"""The physics, control and learning cores and the bringup's tools (launcher, bags, the live server and
+scene) import without rclpy (they run on the GPU machine and
 in training without ROS); only the `nodes` subpackages may touch ROS."""
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ import textwrap
 
 import pytest
 
-CORE_PACKAGES = ["regolith_contract", "regolith_sim", "regolith_osc_controller", "regolith_policy"]
+CORE_PACKAGES = ["regolith_contract", "regolith_sim", "regolith_osc_controller", "regolith_policy", "regolith_bringup"]
 
 CHECK = textwrap.dedent("""
     import importlib, pkgutil, sys

@@ -220,16 +220,6 @@ def test_assets_are_the_description_folders_files_and_nothing_outside_it(tmp_pat
     assert "package://" not in panda.arm_urdf() and panda.arm_urdf() == panda.arm_urdf(mesh_urls="file")
 
 
-@pytest.mark.parametrize("module", ["regolith_bringup.live", "regolith_bringup.scene"])
-def test_the_cores_import_without_ros(module):
-    script = ("import sys\n"
-              "for banned in ('rclpy', 'rosidl_runtime_py', 'std_msgs', 'sensor_msgs', 'regolith_msgs'):\n"
-              "    sys.modules[banned] = None\n"
-              f"import {module}\n")
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
-
-
 # ------------------------------------------------------------------------------ the node's parameters
 
 def test_the_parameters_are_the_config_the_yaml_and_the_rules(ros_env):
